@@ -1,0 +1,41 @@
+# mbwpipe: `make` sets up and runs the paper pipeline on the default rig;
+# `make test` sets up and runs the whole test suite.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+# compiled model kernels are cached here (git-ignored)
+export MBWPIPE_CACHE_DIR ?= $(CURDIR)/.cache/mbwpipe
+SOURCES := $(shell find mbwpipe -name '*.py' -o -name '*.toml')
+
+.DEFAULT_GOAL := all
+.PHONY: all install test bench check clean clean-recordings
+
+all: paper
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	@touch $@
+
+install: $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench.py
+
+check: $(STAMP)
+	$(BIN)/python -m pip install --quiet ruff mypy
+	$(BIN)/ruff check mbwpipe tests benchmarks
+	$(BIN)/mypy mbwpipe --ignore-missing-imports
+
+clean-recordings:
+	rm -rf recordings/paper
+
+clean: clean-recordings
+	rm -rf $(VENV) .cache *.egg-info
+
+include pipelines/paper.mk

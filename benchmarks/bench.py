@@ -1,0 +1,116 @@
+"""Speed benchmarks (``make bench``): every figure beside a baseline measured in the same run.
+
+Machines are shared and noisy, so nothing here gates CI; each line prints
+the measured value, the baseline and their ratio.  Targets (issue 2):
+
+- simulate the 3x3 model at >= 50 M samples/s on one core (baseline:
+  scipy's solve_ivp on the same ODE);
+- read 1 M samples x 6 channels well under 1 s (baseline: reading the same
+  bytes raw with numpy);
+- identify the full 3x3 model from a characterisation recording in < 2 s
+  of wall time, process start included (baseline: ``mbwpipe --version``,
+  the bare process start).
+"""
+
+from __future__ import annotations
+
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from mbwpipe import simulate
+from mbwpipe.characterize import characterize
+from mbwpipe.formats.recording import Experiment, Recording, read_recording, write_recording
+from mbwpipe.formats.rig import load_rig
+from mbwpipe.protocols import triangle
+
+
+def best_of(fn, repeat: int = 5) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def line(label: str, value: str, baseline: str, ratio: float, target: str) -> None:
+    print(f"{label:<34} {value:>16}  baseline {baseline:>16}  ratio {ratio:10.1f}x   target {target}")
+
+
+def bench_simulate() -> None:
+    p = load_rig("pt230_94_ideal").params
+    N = 2_000_000
+    t = np.arange(N) / 1e4
+    cases = {
+        "paper triangle (1 input)": np.column_stack([triangle(t, amplitude=200, frequency_hz=0.4),
+                                                     np.zeros(N), np.zeros(N)]),
+        "multi-sine (3 inputs)": np.column_stack([150 * np.sin(2 * np.pi * f * t) for f in (0.4, 0.3, 0.5)]),
+    }
+    # baseline: solve_ivp on the same ODE in time (RK45, rtol 1e-8), on a slice
+    Nb = 2_000
+    U = cases["multi-sine (3 inputs)"][:Nb]
+    dU = np.gradient(U, t[:Nb], axis=0)
+
+    def rhs(tt, h):
+        q = min(int(tt * 1e4), Nb - 1)
+        du = dU[q]
+        return p.A @ du - p.B @ (np.abs(du) * h) - p.Gamma @ (du * np.abs(h))
+
+    t0 = time.perf_counter()
+    solve_ivp(rhs, (0, t[Nb - 1]), np.zeros(3), t_eval=t[:Nb], rtol=1e-8, atol=1e-10, max_step=1e-4)
+    base = Nb / (time.perf_counter() - t0)
+    simulate(p, cases["paper triangle (1 input)"][:100])
+    for label, U in cases.items():
+        rate = N / best_of(lambda U=U: simulate(p, U))
+        line(f"simulate 3x3, {label}", f"{rate / 1e6:.1f} M/s", f"{base / 1e6:.4f} M/s", rate / base, ">= 50 M/s")
+
+
+def bench_read(tmp: Path) -> None:
+    N = 1_000_000
+    rng = np.random.default_rng(0)
+    e = Experiment("big", np.arange(N) / 1e4, rng.normal(size=(N, 3)), rng.normal(size=(N, 3)))
+    rec = Recording(("x", "y", "z"), ("x", "y", "z"), (e,), source="lab")
+    path = tmp / "big.mcap"
+    write_recording(path, rec)
+    raw = tmp / "big.raw"
+    np.concatenate([e.t[:, None], e.U, e.Y], axis=1).tofile(raw)
+    t_read = best_of(lambda: read_recording(path), 3)
+    t_raw = best_of(lambda: np.fromfile(raw), 3)
+    line("read 1 M samples x 6 channels", f"{t_read:.3f} s", f"{t_raw:.3f} s", t_read / t_raw, "well under 1 s")
+
+
+def bench_identify(tmp: Path) -> None:
+    path = tmp / "char.mcap"
+    write_recording(path, characterize(load_rig("pt230_94")))
+    exe = str(Path(sys.executable).with_name("mbwpipe"))
+    run = lambda *a: subprocess.run([exe, *a], check=True, capture_output=True)  # noqa: E731
+    run("identify", str(path), "-o", str(tmp / "p.json"), "-q")  # warm the kernel cache
+    walls, bases = [], []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        run("--version")
+        bases.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        run("identify", str(path), "-o", str(tmp / "p.json"), "-q")
+        walls.append(time.perf_counter() - t0)
+    w, b = statistics.median(walls), statistics.median(bases)
+    line("identify 3x3 (wall, process incl.)", f"{w:.2f} s", f"{b:.2f} s", w / b, "< 2 s")
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        bench_simulate()
+        bench_read(tmp)
+        bench_identify(tmp)
+
+
+if __name__ == "__main__":
+    main()

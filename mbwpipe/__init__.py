@@ -1,0 +1,27 @@
+"""mbwpipe: multivariable Bouc-Wen modelling and feedforward control of piezo actuators.
+
+Python API (the command line is a thin layer over it)::
+
+    from mbwpipe import load_params, simulate
+    params = load_params("params.json")
+    Y = simulate(params, U)          # U (N, k) in V  ->  Y (N, n) in µm
+"""
+
+__version__ = "0.1.0"
+
+from .model import BoucWenParams, simulate, simulate_state  # noqa: E402
+from .formats.params import load_params, save_params  # noqa: E402
+from .formats.recording import Experiment, Recording, read_recording, write_recording  # noqa: E402
+
+__all__ = [
+    "BoucWenParams",
+    "Experiment",
+    "Recording",
+    "__version__",
+    "load_params",
+    "read_recording",
+    "save_params",
+    "simulate",
+    "simulate_state",
+    "write_recording",
+]

@@ -1,0 +1,82 @@
+"""Small file helpers shared by every format: atomic writes and hashes."""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import BinaryIO
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
+    """Open a temporary file beside ``path``; rename it onto ``path`` on success.
+
+    On any exception the temporary file is removed and ``path`` is left as
+    it was, so a failed stage never leaves a half-written output.
+    """
+    target = Path(path)
+    if target.exists() and target.is_dir():
+        raise IsADirectoryError(f"{target} is a directory")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
+    with atomic_output(path) as fh:
+        fh.write(data)
+
+
+def sha256_file(path: str | os.PathLike[str]) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def sha256_bytes(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def to_json(obj: object, *, indent: int = 2) -> str:
+    """JSON text with objects indented and lists of numbers/strings on one line.
+
+    Deterministic (key order kept, floats as ``repr``), no NaN or infinity
+    (raises ``ValueError``), ends with a newline.
+    """
+    import json
+
+    def enc(o: object, level: int) -> str:
+        pad = " " * (indent * (level + 1))
+        end = " " * (indent * level)
+        if isinstance(o, dict):
+            if not o:
+                return "{}"
+            items = [f"{pad}{json.dumps(str(k), ensure_ascii=False)}: {enc(v, level + 1)}" for k, v in o.items()]
+            return "{\n" + ",\n".join(items) + "\n" + end + "}"
+        if isinstance(o, (list, tuple)):
+            if not o:
+                return "[]"
+            if all(not isinstance(v, (dict, list, tuple)) for v in o):
+                return "[" + ", ".join(enc(v, level + 1) for v in o) + "]"
+            if all(isinstance(v, (list, tuple)) and all(not isinstance(x, (dict, list, tuple)) for x in v) for v in o):
+                return "[\n" + ",\n".join(pad + enc(v, level + 1) for v in o) + "\n" + end + "]"
+            return "[\n" + ",\n".join(pad + enc(v, level + 1) for v in o) + "\n" + end + "]"
+        return json.dumps(o, ensure_ascii=False, allow_nan=False)
+
+    return enc(obj, 0) + "\n"

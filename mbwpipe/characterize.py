@@ -1,0 +1,76 @@
+"""characterize: run a protocol suite on a simulated rig, giving a recording."""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Callable
+
+import numpy as np
+
+from . import __version__
+from .formats.recording import Experiment, Recording
+from .formats.rig import RigConfig
+from .protocols import SUITE_VERSION, get_suite
+from .rig import SimulatedRig
+
+
+def experiment_rng(seed: int, name: str) -> np.random.Generator:
+    """The generator of one experiment: fixed by the seed and the experiment's name.
+
+    Adding or removing an experiment does not change the noise of the others.
+    """
+    return np.random.default_rng(np.random.SeedSequence([int(seed), zlib.crc32(name.encode())]))
+
+
+def characterize(
+    config: RigConfig,
+    *,
+    suite: str = "paper",
+    seed: int | None = None,
+    amplitude_v: float = 200.0,
+    progress: Callable[[str], None] | None = None,
+) -> Recording:
+    """Run suite ``suite`` on the rig ``config``.
+
+    Parameters
+    ----------
+    config : RigConfig
+        The simulated rig.
+    suite : str
+        Name of the protocol suite (see :mod:`mbwpipe.protocols`).
+    seed : int, optional
+        Seed of the sensor noise and effects; default the rig file's seed.
+    amplitude_v : float
+        Peak voltage of the major loops, V (minor loops take half).
+    progress : callable, optional
+        Called with each experiment's name before it runs.
+    """
+    rig = SimulatedRig(config)
+    seed = config.seed if seed is None else int(seed)
+    specs = get_suite(suite, config.inputs, amplitude_v=amplitude_v)
+    experiments = []
+    for spec in specs:
+        if progress is not None:
+            progress(spec.name)
+        t, U = spec.command(len(config.inputs), config.sample_rate_hz)
+        run = rig.run(t, U, rng=experiment_rng(seed, spec.name))
+        info = spec.describe(config.inputs) | {"n_saturated": run.n_saturated}
+        excited = tuple(config.inputs[d.input_index] for d in spec.drives)
+        experiments.append(Experiment(spec.name, t, run.U, run.Y, excited=excited, kind=spec.kind, info=info))
+    return Recording(
+        inputs=config.inputs,
+        outputs=config.outputs,
+        experiments=tuple(experiments),
+        source="simulated",
+        seed=seed,
+        provenance={
+            "stage": "characterize",
+            "mbwpipe_version": __version__,
+            "rig": config.name,
+            "suite": suite,
+            "suite_version": SUITE_VERSION,
+            "amplitude_v": amplitude_v,
+            "seed": seed,
+        },
+        rig_config=config.text,
+    )

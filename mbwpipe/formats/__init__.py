@@ -1,0 +1,1 @@
+"""File formats: one module per format, each owning its name, version, writer and reader."""

@@ -1,0 +1,231 @@
+"""Lab exports: CSV, MATLAB .mat and NumPy .npy/.npz files of one experiment each.
+
+Column convention (all three formats)
+-------------------------------------
+- ``t``: time in s (or give a sample rate instead);
+- ``u_<name>``: input ``<name>`` in V (or ``input_unit``);
+- ``y_<name>``: output ``<name>`` in µm (or ``output_unit``).
+
+``rename`` maps other column names onto these (``{"Ux": "u_x", "time": "t"}``).
+
+- CSV: a header row, one column each; ``#`` starts a comment line.
+- .mat (v5-v7; v7.3 is HDF5 and not read): either variables ``t``, ``U``
+  (N x k), ``Y`` (N x n) and optionally ``inputs`` / ``outputs`` (names), or
+  one vector variable per column as in CSV.
+- .npz: the same keys as .mat.  .npy: a structured array whose fields are
+  the columns, or a plain 2-D array whose columns are named by ``columns``.
+
+The number of inputs and outputs comes from the data; the file stem names
+the experiment.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import FormatError, InputError
+
+FloatArray = NDArray[np.float64]
+
+INPUT_UNITS = {"V": 1.0, "mV": 1e-3, "kV": 1e3}
+OUTPUT_UNITS = {"um": 1.0, "µm": 1.0, "micron": 1.0, "nm": 1e-3, "mm": 1e3, "m": 1e6}
+SUFFIXES = (".csv", ".txt", ".mat", ".npz", ".npy")
+
+
+@dataclass(frozen=True)
+class LabOptions:
+    """How to read lab exports.
+
+    Parameters
+    ----------
+    rename : mapping of str to str
+        Column renames applied first (``{"Ux": "u_x"}``).
+    input_unit : {"V", "mV", "kV"}
+    output_unit : {"um", "µm", "nm", "mm", "m"}
+    sample_rate_hz : float, optional
+        Used when the file has no time column (t = q / rate).
+    columns : sequence of str, optional
+        Names of the columns of a plain 2-D .npy array.
+    """
+
+    rename: Mapping[str, str] = field(default_factory=dict)
+    input_unit: str = "V"
+    output_unit: str = "um"
+    sample_rate_hz: float | None = None
+    columns: Sequence[str] | None = None
+
+    def __post_init__(self) -> None:
+        if self.input_unit not in INPUT_UNITS:
+            raise InputError(f"input unit {self.input_unit!r} not one of {', '.join(INPUT_UNITS)}")
+        if self.output_unit not in OUTPUT_UNITS:
+            raise InputError(f"output unit {self.output_unit!r} not one of {', '.join(OUTPUT_UNITS)}")
+        if self.sample_rate_hz is not None and not (np.isfinite(self.sample_rate_hz) and self.sample_rate_hz > 0):
+            raise InputError("sample rate must be a positive number of Hz")
+
+
+@dataclass(frozen=True)
+class LabExperiment:
+    """One file's content in the mbwpipe convention: t (N,) s, U (N, k) V, Y (N, n) µm."""
+
+    name: str
+    t: FloatArray
+    U: FloatArray
+    Y: FloatArray
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+
+
+def experiment_name(path: Path) -> str:
+    """The file stem, with characters other than letters, digits, ``_ - .`` replaced by ``_``."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", path.stem) or "experiment"
+
+
+def _columns_from_table(cols: Mapping[str, FloatArray], path: Path, opts: LabOptions) -> LabExperiment:
+    cols = {opts.rename.get(k, k): v for k, v in cols.items()}
+    u_names = [k for k in cols if k.startswith("u_") and len(k) > 2]
+    y_names = [k for k in cols if k.startswith("y_") and len(k) > 2]
+    found = ", ".join(cols) or "none"
+    if not u_names:
+        raise InputError(f"{path}: no input columns u_<name> (columns found: {found}); map them with --map OLD=u_NAME")
+    if not y_names:
+        raise InputError(f"{path}: no output columns y_<name> (columns found: {found}); map them with --map OLD=y_NAME")
+    U = np.column_stack([np.asarray(cols[k], dtype=np.float64).reshape(-1) for k in u_names])
+    Y = np.column_stack([np.asarray(cols[k], dtype=np.float64).reshape(-1) for k in y_names])
+    t = cols.get("t")
+    return _finish(path, opts, None if t is None else np.asarray(t, dtype=np.float64).reshape(-1), U, Y,
+                   tuple(k[2:] for k in u_names), tuple(k[2:] for k in y_names))
+
+
+def _finish(path: Path, opts: LabOptions, t: FloatArray | None, U: FloatArray, Y: FloatArray,
+            inputs: tuple[str, ...], outputs: tuple[str, ...]) -> LabExperiment:
+    if U.ndim != 2 or Y.ndim != 2 or U.shape[0] != Y.shape[0]:
+        raise InputError(f"{path}: inputs {U.shape} and outputs {Y.shape} do not have the same number of samples")
+    N = U.shape[0]
+    if t is None:
+        if opts.sample_rate_hz is None:
+            raise InputError(f"{path}: no time column 't'; give the sample rate (--sample-rate HZ) or map a column to t")
+        t = np.arange(N, dtype=np.float64) / opts.sample_rate_hz
+    if t.shape[0] != N:
+        raise InputError(f"{path}: time has {t.shape[0]} samples, signals {N}")
+    for label, arr in (("time", t), ("inputs", U), ("outputs", Y)):
+        bad = ~np.isfinite(arr.reshape(N, -1)).all(axis=1)
+        if bad.any():
+            raise InputError(f"{path}: {label} has NaN or missing values (first at row {int(np.argmax(bad))})")
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        raise InputError(f"{path}: time is not strictly increasing (at row {int(np.argmax(dt <= 0)) + 1})")
+    return LabExperiment(
+        name=experiment_name(path),
+        t=t,
+        U=U * INPUT_UNITS[opts.input_unit],
+        Y=Y * OUTPUT_UNITS[opts.output_unit],
+        inputs=inputs,
+        outputs=outputs,
+    )
+
+
+def _read_csv(path: Path, opts: LabOptions) -> LabExperiment:
+    import pandas as pd
+
+    try:
+        df = pd.read_csv(path, comment="#", skipinitialspace=True)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise FormatError(f"{path}: not a readable CSV file ({str(exc).splitlines()[0]})") from None
+    df.columns = [str(c).strip() for c in df.columns]
+    cols = {}
+    for c in df.columns:
+        series = pd.to_numeric(df[c], errors="coerce")
+        if series.isna().any() and not df[c].isna().any():
+            bad = int(np.argmax(series.isna().to_numpy()))
+            raise InputError(f"{path}: column {c!r} has a non-numeric value at row {bad + 1}")
+        cols[c] = series.to_numpy(dtype=np.float64)
+    return _columns_from_table(cols, path, opts)
+
+
+def _names(value: object) -> tuple[str, ...]:
+    arr = np.asarray(value, dtype=object).reshape(-1)
+    out = []
+    for v in arr:
+        while isinstance(v, np.ndarray):
+            v = v.reshape(-1)[0] if v.size else ""
+        out.append(str(v).strip())
+    return tuple(out)
+
+
+def _from_mapping(d: Mapping[str, object], path: Path, opts: LabOptions) -> LabExperiment:
+    d = {opts.rename.get(k, k): v for k, v in d.items() if not k.startswith("__")}
+    if "U" in d and "Y" in d:
+        U = np.asarray(d["U"], dtype=np.float64)
+        Y = np.asarray(d["Y"], dtype=np.float64)
+        U = U[:, None] if U.ndim == 1 else U
+        Y = Y[:, None] if Y.ndim == 1 else Y
+        if U.shape[0] != Y.shape[0] and U.shape[1] == Y.shape[1]:
+            U, Y = U.T, Y.T  # MATLAB users often store channels in rows
+        k, n = U.shape[1], Y.shape[1]
+        inputs = _names(d["inputs"]) if "inputs" in d else tuple(f"u{j + 1}" for j in range(k))
+        outputs = _names(d["outputs"]) if "outputs" in d else tuple(f"y{i + 1}" for i in range(n))
+        if len(inputs) != k or len(outputs) != n:
+            raise InputError(f"{path}: {k} inputs / {n} outputs but {len(inputs)} / {len(outputs)} names")
+        t = np.asarray(d["t"], dtype=np.float64).reshape(-1) if "t" in d else None
+        return _finish(path, opts, t, U, Y, inputs, outputs)
+    cols = {}
+    for key, v in d.items():
+        arr = np.asarray(v)
+        if arr.dtype.kind in "fiu" and arr.size > 1 and arr.squeeze().ndim == 1:
+            cols[key] = arr.astype(np.float64).reshape(-1)
+    return _columns_from_table(cols, path, opts)
+
+
+def _read_mat(path: Path, opts: LabOptions) -> LabExperiment:
+    from scipy.io import loadmat
+
+    try:
+        d = loadmat(path)
+    except NotImplementedError:
+        raise FormatError(f"{path}: MATLAB v7.3 (HDF5) files are not supported; save with -v7") from None
+    except (ValueError, TypeError, OSError) as exc:
+        raise FormatError(f"{path}: not a readable .mat file ({exc})") from None
+    return _from_mapping(d, path, opts)
+
+
+def _read_numpy(path: Path, opts: LabOptions) -> LabExperiment:
+    try:
+        obj = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as exc:
+        raise FormatError(f"{path}: not a readable NumPy file ({exc})") from None
+    if isinstance(obj, np.lib.npyio.NpzFile):
+        with obj:
+            return _from_mapping({k: obj[k] for k in obj.files}, path, opts)
+    arr = obj
+    if arr.dtype.names:
+        return _columns_from_table({nm: arr[nm] for nm in arr.dtype.names}, path, opts)
+    if arr.ndim != 2:
+        raise InputError(f"{path}: a plain .npy must be 2-D (samples x columns), got shape {arr.shape}")
+    if not opts.columns:
+        raise InputError(f"{path}: a plain .npy array needs its column names (--columns t,u_x,y_x,...)")
+    if len(opts.columns) != arr.shape[1]:
+        raise InputError(f"{path}: {arr.shape[1]} columns but {len(opts.columns)} names given")
+    return _columns_from_table({nm: arr[:, c] for c, nm in enumerate(opts.columns)}, path, opts)
+
+
+def read_lab_file(path: str | os.PathLike[str], opts: LabOptions | None = None) -> LabExperiment:
+    """Read one lab export (format from the file suffix)."""
+    p = Path(path)
+    opts = opts or LabOptions()
+    if not p.is_file():
+        raise FormatError(f"{p}: no such file")
+    suffix = p.suffix.lower()
+    if suffix in (".csv", ".txt"):
+        return _read_csv(p, opts)
+    if suffix == ".mat":
+        return _read_mat(p, opts)
+    if suffix in (".npz", ".npy"):
+        return _read_numpy(p, opts)
+    raise FormatError(f"{p}: unknown lab file type {suffix!r} (known: {', '.join(SUFFIXES)})")

@@ -1,0 +1,118 @@
+"""The parameter file: an identified multivariable Bouc-Wen model as JSON.
+
+Format ``mbwpipe.params`` version 1::
+
+    {
+      "format": "mbwpipe.params", "version": 1, "mbwpipe_version": "0.1.0",
+      "inputs": ["x", "y", "z"], "outputs": ["x", "y", "z"],
+      "units": {"D": "µm/V", "A": "µm/V", "B": "1/V", "Gamma": "1/V"},
+      "D": [[...]], "A": [[...]], "B": [[...]], "Gamma": [[...]],   # n x k
+      "fit": {...},              # quality per transfer and experiment
+      "identifiability": {...},  # what the data determined, conventions used
+      "provenance": {...}        # input hash, experiments used, options
+    }
+
+Readers accept versions up to ``FORMAT_VERSION`` and ignore unknown keys.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .. import __version__
+from .._io import to_json, write_bytes_atomic
+from ..errors import FormatError, InputError
+from ..model import BoucWenParams
+
+FORMAT_NAME = "mbwpipe.params"
+FORMAT_VERSION = 1
+UNITS = {"D": "µm/V", "A": "µm/V", "B": "1/V", "Gamma": "1/V"}
+
+
+@dataclass(frozen=True, eq=False)
+class ParamsFile:
+    """Contents of a parameter file: the model and what was said about it."""
+
+    params: BoucWenParams
+    fit: dict[str, Any] = field(default_factory=dict)
+    identifiability: dict[str, Any] = field(default_factory=dict)
+    provenance: dict[str, Any] = field(default_factory=dict)
+
+
+def params_to_json(doc: ParamsFile) -> str:
+    p = doc.params
+    body: dict[str, Any] = {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "mbwpipe_version": __version__,
+        "inputs": list(p.inputs),
+        "outputs": list(p.outputs),
+        "units": UNITS,
+        "D": p.D.tolist(),
+        "A": p.A.tolist(),
+        "B": p.B.tolist(),
+        "Gamma": p.Gamma.tolist(),
+        "fit": doc.fit,
+        "identifiability": doc.identifiability,
+        "provenance": doc.provenance,
+    }
+    try:
+        return to_json(body)
+    except ValueError as exc:
+        raise InputError(f"parameter file would contain non-finite numbers: {exc}") from None
+
+
+def save_params(path: str | os.PathLike[str], doc: ParamsFile | BoucWenParams) -> None:
+    """Write a parameter file atomically."""
+    if isinstance(doc, BoucWenParams):
+        doc = ParamsFile(params=doc)
+    write_bytes_atomic(path, params_to_json(doc).encode())
+
+
+def read_params_file(path: str | os.PathLike[str]) -> ParamsFile:
+    """Read and validate a parameter file (format name, version, shapes)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FormatError(f"{p}: no such parameter file")
+    try:
+        body = json.loads(p.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FormatError(f"{p}: not a JSON parameter file ({exc})") from None
+    if not isinstance(body, dict) or body.get("format") != FORMAT_NAME:
+        raise FormatError(f"{p}: not an {FORMAT_NAME} file")
+    version = body.get("version")
+    if not isinstance(version, int) or version < 1:
+        raise FormatError(f"{p}: invalid parameter format version {version!r}")
+    if version > FORMAT_VERSION:
+        raise FormatError(
+            f"{p}: parameter format version {version} is newer than this mbwpipe {__version__} "
+            f"reads (up to {FORMAT_VERSION}); upgrade mbwpipe"
+        )
+    try:
+        params = BoucWenParams(
+            D=body["D"],
+            A=body["A"],
+            B=body["B"],
+            Gamma=body["Gamma"],
+            inputs=tuple(body["inputs"]),
+            outputs=tuple(body["outputs"]),
+        )
+    except KeyError as exc:
+        raise FormatError(f"{p}: parameter file lacks {exc}") from None
+    except (InputError, TypeError, ValueError) as exc:
+        raise FormatError(f"{p}: invalid parameters ({exc})") from None
+    return ParamsFile(
+        params=params,
+        fit=body.get("fit", {}),
+        identifiability=body.get("identifiability", {}),
+        provenance=body.get("provenance", {}),
+    )
+
+
+def load_params(path: str | os.PathLike[str]) -> BoucWenParams:
+    """The model of a parameter file, as a validated immutable :class:`BoucWenParams`."""
+    return read_params_file(path).params

@@ -1,0 +1,182 @@
+"""The rig configuration file (TOML): a simulated piezo rig.
+
+Format ``mbwpipe.rig`` version 1::
+
+    format = "mbwpipe.rig"
+    version = 1
+    name = "pt230.94"
+    description = "..."
+    seed = 2015                 # default seed of its recordings
+    sample_rate_hz = 10000.0
+    inputs = ["x", "y", "z"]    # k input names (voltages, V)
+    outputs = ["x", "y", "z"]   # n output names (displacements, µm)
+
+    [amplifier]
+    limit_v = 250.0             # symmetric limit, or one value per input
+
+    [sensor]
+    noise_rms_um = 0.02         # white noise, or one value per output
+    quantum_um = 0.0            # quantisation step (0: none)
+
+    [model]                     # multivariable Bouc-Wen core, n x k each
+    D = [[...]]                 # µm/V
+    A = [[...]]                 # µm/V
+    B = [[...]]                 # 1/V
+    Gamma = [[...]]             # 1/V
+
+    [[effects]]                 # optional unmodelled effects, applied in order
+    type = "..."                # see mbwpipe.rig.EFFECTS
+
+Built-in rigs live in ``mbwpipe/rigs/`` and are named by their file stem.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import FormatError, InputError
+from ..model import BoucWenParams
+
+FORMAT_NAME = "mbwpipe.rig"
+FORMAT_VERSION = 1
+DEFAULT_RIG = "pt230_94"
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class RigConfig:
+    """A parsed, validated rig configuration.
+
+    ``limit_v`` (k,) in V, ``noise_rms_um`` (n,) and ``quantum_um`` in µm,
+    ``effects`` the raw ``[[effects]]`` tables, ``text`` the file's text
+    (stored in every recording made with it).
+    """
+
+    name: str
+    description: str
+    seed: int
+    sample_rate_hz: float
+    params: BoucWenParams
+    limit_v: FloatArray
+    noise_rms_um: FloatArray
+    quantum_um: float
+    effects: tuple[dict[str, Any], ...] = ()
+    text: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        return self.params.inputs
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        return self.params.outputs
+
+
+def builtin_rigs() -> list[str]:
+    """Names of the rigs shipped with mbwpipe."""
+    folder = resources.files("mbwpipe") / "rigs"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def _per_channel(value: Any, count: int, what: str) -> FloatArray:
+    arr = np.array(value, dtype=np.float64).reshape(-1)
+    if arr.size == 1:
+        arr = np.full(count, float(arr[0]))
+    if arr.shape != (count,) or not np.all(np.isfinite(arr)):
+        raise InputError(f"{what} must be one number or {count} numbers")
+    return arr
+
+
+def parse_rig(text: str, *, origin: str = "<rig>") -> RigConfig:
+    """Parse rig TOML text; errors name ``origin``."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise FormatError(f"{origin}: not valid TOML ({exc})") from None
+    if doc.get("format") != FORMAT_NAME:
+        raise FormatError(f"{origin}: not an {FORMAT_NAME} file (needs format = \"{FORMAT_NAME}\")")
+    version = doc.get("version")
+    if not isinstance(version, int) or version < 1:
+        raise FormatError(f"{origin}: invalid rig format version {version!r}")
+    if version > FORMAT_VERSION:
+        raise FormatError(f"{origin}: rig format version {version} is newer than this mbwpipe reads ({FORMAT_VERSION})")
+    try:
+        model = doc["model"]
+        params = BoucWenParams(
+            D=model["D"],
+            A=model["A"],
+            B=model["B"],
+            Gamma=model["Gamma"],
+            inputs=tuple(doc["inputs"]),
+            outputs=tuple(doc["outputs"]),
+        )
+        k, n = params.n_inputs, params.n_outputs
+        amp = doc.get("amplifier", {})
+        sensor = doc.get("sensor", {})
+        limit = _per_channel(amp.get("limit_v", 250.0), k, "amplifier.limit_v")
+        if np.any(limit <= 0):
+            raise InputError("amplifier.limit_v must be positive")
+        noise = _per_channel(sensor.get("noise_rms_um", 0.0), n, "sensor.noise_rms_um")
+        if np.any(noise < 0):
+            raise InputError("sensor.noise_rms_um must be >= 0")
+        quantum = float(sensor.get("quantum_um", 0.0))
+        if not np.isfinite(quantum) or quantum < 0:
+            raise InputError("sensor.quantum_um must be >= 0")
+        rate = float(doc.get("sample_rate_hz", 10000.0))
+        if not np.isfinite(rate) or rate <= 0:
+            raise InputError("sample_rate_hz must be positive")
+        seed = int(doc.get("seed", 0))
+        if seed < 0:
+            raise InputError("seed must be >= 0")
+        effects = doc.get("effects", [])
+        if not isinstance(effects, list) or not all(isinstance(e, dict) and "type" in e for e in effects):
+            raise InputError("[[effects]] tables each need a 'type'")
+    except KeyError as exc:
+        raise FormatError(f"{origin}: rig file lacks {exc}") from None
+    except (InputError, TypeError, ValueError) as exc:
+        raise FormatError(f"{origin}: {exc}") from None
+    known = {"format", "version", "name", "description", "seed", "sample_rate_hz", "inputs", "outputs",
+             "amplifier", "sensor", "model", "effects"}
+    return RigConfig(
+        name=str(doc.get("name", Path(origin).stem)),
+        description=str(doc.get("description", "")),
+        seed=seed,
+        sample_rate_hz=rate,
+        params=params,
+        limit_v=limit,
+        noise_rms_um=noise,
+        quantum_um=quantum,
+        effects=tuple(effects),
+        text=text,
+        extra={key: v for key, v in doc.items() if key not in known},
+    )
+
+
+def load_rig(name_or_path: str | os.PathLike[str] | None = None) -> RigConfig:
+    """Load a rig from a TOML path or a built-in name (default: the paper's PT230.94)."""
+    if name_or_path is None:
+        name_or_path = DEFAULT_RIG
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise FormatError(f"{p}: no such rig file")
+        try:
+            text = p.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise FormatError(f"{p}: not a text (TOML) file") from None
+        return parse_rig(text, origin=str(p))
+    name = str(name_or_path).replace(".", "_").replace("-", "_")
+    if name not in builtin_rigs():
+        raise FormatError(f"no rig file or built-in rig {str(name_or_path)!r} (built-in: {', '.join(builtin_rigs())})")
+    text = (resources.files("mbwpipe") / "rigs" / f"{name}.toml").read_text(encoding="utf-8")
+    return parse_rig(text, origin=f"built-in rig {name}")

@@ -1,0 +1,61 @@
+"""ingest: lab exports (one file per experiment) into one recording."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+from . import __version__
+from ._io import sha256_file
+from .errors import InputError
+from .formats.lab import LabOptions, read_lab_file
+from .formats.recording import Experiment, Recording, excited_inputs
+
+
+def ingest(paths: Sequence[str | os.PathLike[str]], options: LabOptions | None = None) -> Recording:
+    """Read lab files into a recording (``source = "lab"``).
+
+    All files must have the same input and output names; each file becomes
+    one experiment named by its stem.  What was excited is read from the
+    inputs themselves.
+    """
+    if not paths:
+        raise InputError("no input files given")
+    opts = options or LabOptions()
+    exps = []
+    inputs = outputs = None
+    files = []
+    for path in paths:
+        lab = read_lab_file(path, opts)
+        if inputs is None:
+            inputs, outputs = lab.inputs, lab.outputs
+        elif (lab.inputs, lab.outputs) != (inputs, outputs):
+            raise InputError(
+                f"{path}: inputs {list(lab.inputs)} / outputs {list(lab.outputs)} differ from the first file's "
+                f"{list(inputs)} / {list(outputs)}"
+            )
+        if any(e.name == lab.name for e in exps):
+            raise InputError(f"{path}: a second experiment named {lab.name!r} (file stems must differ)")
+        exps.append(Experiment(lab.name, lab.t, lab.U, lab.Y, excited=excited_inputs(lab.U, lab.inputs), kind="lab"))
+        files.append({"path": Path(path).name, "sha256": sha256_file(path)})
+    assert inputs is not None and outputs is not None
+    return Recording(
+        inputs=inputs,
+        outputs=outputs,
+        experiments=tuple(exps),
+        source="lab",
+        seed=None,
+        provenance={
+            "stage": "ingest",
+            "mbwpipe_version": __version__,
+            "files": files,
+            "options": {
+                "rename": dict(opts.rename),
+                "input_unit": opts.input_unit,
+                "output_unit": opts.output_unit,
+                "sample_rate_hz": opts.sample_rate_hz,
+                "columns": list(opts.columns) if opts.columns else None,
+            },
+        },
+    )

@@ -1,0 +1,172 @@
+"""The multivariable Bouc-Wen hysteresis model (paper Sec. III, Eq. 4-5).
+
+    y = D U - h                                                     (Eq. 4)
+    dh/dt = A dU/dt - B (|dU/dt| o h^) - Gamma (dU/dt o |h^|)
+
+with D, A, B, Gamma in R^{n x k} for k inputs (V) and n outputs (µm);
+D and A in µm/V, B and Gamma in 1/V.  ``h^`` is the state truncated or
+zero-padded to length k (Sec. III), see :mod:`mbwpipe._kernels` for the
+reading taken where the paper is inconsistent (Eq. 7 vs Eq. 4, Eq. 23).
+
+Array convention, everywhere in mbwpipe: time on axis 0, channels on axis 1,
+``U`` of shape (N, k) in V, ``Y`` and ``H`` of shape (N, n) in µm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ._kernels import path_kernel
+from .errors import InputError
+
+FloatArray = NDArray[np.float64]
+
+
+def _matrix(name: str, value: ArrayLike) -> FloatArray:
+    arr = np.array(value, dtype=np.float64)
+    if arr.ndim != 2:
+        raise InputError(f"{name} must be a 2-D matrix (n outputs x k inputs), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{name} has non-finite entries")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class BoucWenParams:
+    """Parameters of the multivariable Bouc-Wen model (Eq. 4).
+
+    Parameters
+    ----------
+    D, A : array_like, shape (n, k)
+        Piezoelectric gains and hysteresis input gains, µm/V.
+    B, Gamma : array_like, shape (n, k)
+        Hysteresis shape parameters, 1/V.
+    inputs, outputs : tuple of str
+        Names of the k inputs and n outputs (e.g. ``("x", "y", "z")``).
+
+    The arrays are stored read-only; use :meth:`replace` to derive a copy.
+    Columns j >= n of B and Gamma (over-actuated systems) multiply the
+    zero-padded part of ``h^`` and therefore have no effect.
+    """
+
+    D: FloatArray
+    A: FloatArray
+    B: FloatArray
+    Gamma: FloatArray
+    inputs: tuple[str, ...] = field(default=())
+    outputs: tuple[str, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        mats = {name: _matrix(name, getattr(self, name)) for name in ("D", "A", "B", "Gamma")}
+        shape = mats["D"].shape
+        for name, arr in mats.items():
+            if arr.shape != shape:
+                raise InputError(f"{name} has shape {arr.shape}, D has {shape}: all four must be n x k")
+            object.__setattr__(self, name, arr)
+        n, k = shape
+        inputs = tuple(self.inputs) or tuple(f"u{j + 1}" for j in range(k))
+        outputs = tuple(self.outputs) or tuple(f"y{i + 1}" for i in range(n))
+        if len(inputs) != k or len(set(inputs)) != k:
+            raise InputError(f"need {k} distinct input names, got {list(inputs)}")
+        if len(outputs) != n or len(set(outputs)) != n:
+            raise InputError(f"need {n} distinct output names, got {list(outputs)}")
+        object.__setattr__(self, "inputs", inputs)
+        object.__setattr__(self, "outputs", outputs)
+
+    @property
+    def n_outputs(self) -> int:
+        return int(self.D.shape[0])
+
+    @property
+    def n_inputs(self) -> int:
+        return int(self.D.shape[1])
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(n outputs, k inputs)."""
+        return (self.n_outputs, self.n_inputs)
+
+    def replace(self, **changes: object) -> BoucWenParams:
+        """A copy with some fields changed (validated again)."""
+        return replace(self, **changes)  # type: ignore[arg-type]
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "inputs": list(self.inputs),
+            "outputs": list(self.outputs),
+            "D": self.D.tolist(),
+            "A": self.A.tolist(),
+            "B": self.B.tolist(),
+            "Gamma": self.Gamma.tolist(),
+        }
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, BoucWenParams):
+            return NotImplemented
+        return (
+            self.inputs == other.inputs
+            and self.outputs == other.outputs
+            and all(np.array_equal(getattr(self, f), getattr(other, f)) for f in ("D", "A", "B", "Gamma"))
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+def _as_inputs(params: BoucWenParams, U: ArrayLike) -> FloatArray:
+    arr = np.ascontiguousarray(U, dtype=np.float64)
+    if arr.ndim == 1 and params.n_inputs == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2 or arr.shape[1] != params.n_inputs:
+        raise InputError(f"U must have shape (N, {params.n_inputs}) in V, got {arr.shape}")
+    if arr.shape[0] < 1:
+        raise InputError("U has no samples")
+    return arr
+
+
+def _initial_state(params: BoucWenParams, h0: ArrayLike | None) -> FloatArray:
+    n = params.n_outputs
+    h_init = np.zeros(n) if h0 is None else np.asarray(h0, dtype=np.float64).reshape(-1)
+    if h_init.shape != (n,) or not np.all(np.isfinite(h_init)):
+        raise InputError(f"h0 must be {n} finite values in µm")
+    return h_init
+
+
+def _run(params: BoucWenParams, U: FloatArray, h0: FloatArray, H: FloatArray) -> FloatArray:
+    Y = np.empty((U.shape[0], params.n_outputs))
+    ok = path_kernel(params.n_outputs, params.n_inputs)(params.D, params.A, params.B, params.Gamma, U, h0, H, Y)
+    if not ok or not np.all(np.isfinite(U[0])):
+        raise InputError("U has non-finite samples")
+    return Y
+
+
+def simulate_state(params: BoucWenParams, U: ArrayLike, *, h0: ArrayLike | None = None) -> FloatArray:
+    """Hysteresis state ``h`` (N, n) in µm along the input path ``U`` (N, k) in V.
+
+    The state starts at ``h0`` (default zero: a depoled actuator at the first
+    sample) and moves on straight lines between samples; the result depends
+    on the path only, not on its timing (see :mod:`mbwpipe._kernels`).
+    """
+    Ua = _as_inputs(params, U)
+    H = np.empty((Ua.shape[0], params.n_outputs))
+    _run(params, Ua, _initial_state(params, h0), H)
+    return H
+
+
+def simulate(params: BoucWenParams, U: ArrayLike, *, h0: ArrayLike | None = None) -> FloatArray:
+    """Model output ``Y = D U - h`` (N, n) in µm for inputs ``U`` (N, k) in V (Eq. 4).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mbwpipe import BoucWenParams, simulate
+    >>> p = BoucWenParams(D=[[0.17]], A=[[0.06]], B=[[0.007]], Gamma=[[0.0016]])
+    >>> Y = simulate(p, np.linspace(0.0, 200.0, 101)[:, None])
+    >>> Y.shape
+    (101, 1)
+    """
+    Ua = _as_inputs(params, U)
+    return _run(params, Ua, _initial_state(params, h0), np.empty((1, params.n_outputs)))

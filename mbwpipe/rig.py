@@ -1,0 +1,101 @@
+"""The simulated piezo rig: amplifier -> hysteresis core -> effects -> sensor.
+
+Each part is a separate stage acting on whole signals (time on axis 0):
+
+1. amplifier: clamps the commanded voltages to ``±limit_v`` (counts the
+   saturated samples);
+2. core: the multivariable Bouc-Wen model (Eq. 4) on the applied voltages,
+   starting from ``h = 0`` at the first sample of every experiment (the
+   actuator rests at 0 V between experiments);
+3. effects: unmodelled physics (creep, dynamics, asymmetry, drift ...), each
+   an :class:`Effect` configured by an ``[[effects]]`` table of the rig file
+   and registered in :data:`EFFECTS`; applied in file order;
+4. sensor: white noise of ``noise_rms_um`` and quantisation to ``quantum_um``.
+
+Randomness comes only from the ``numpy.random.Generator`` passed to
+:meth:`SimulatedRig.run`, so a seed fixes every sample.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import InputError
+from .formats.rig import RigConfig
+from .model import simulate
+
+FloatArray = NDArray[np.float64]
+
+
+class Effect(Protocol):
+    """An unmodelled effect: maps the core output to the physical output.
+
+    ``apply(t, U, Y, rng)`` takes times (N,) s, applied voltages (N, k) V and
+    displacements (N, n) µm and returns new displacements (N, n) µm.
+    """
+
+    name: str
+
+    def apply(self, t: FloatArray, U: FloatArray, Y: FloatArray, rng: np.random.Generator) -> FloatArray: ...
+
+
+EffectFactory = Callable[[Mapping[str, Any], RigConfig], Effect]
+
+#: Registry of effect types by the ``type`` key of an ``[[effects]]`` table.
+EFFECTS: dict[str, EffectFactory] = {}
+
+
+@dataclass(frozen=True)
+class RigRun:
+    """What a rig did with one command: applied voltages, measured outputs."""
+
+    U: FloatArray  # (N, k) V, after the amplifier
+    Y: FloatArray  # (N, n) µm, as the sensors read it
+    n_saturated: int  # samples where at least one input hit its limit
+
+
+class SimulatedRig:
+    """A rig built from a :class:`RigConfig`."""
+
+    def __init__(self, config: RigConfig) -> None:
+        self.config = config
+        effects: list[Effect] = []
+        for table in config.effects:
+            kind = str(table["type"])
+            factory = EFFECTS.get(kind)
+            if factory is None:
+                known = ", ".join(sorted(EFFECTS)) or "none in this version"
+                raise InputError(f"rig {config.name}: unknown effect type {kind!r} (known: {known})")
+            effects.append(factory(table, config))
+        self.effects = tuple(effects)
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        return self.config.inputs
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        return self.config.outputs
+
+    def run(self, t: ArrayLike, U: ArrayLike, *, rng: np.random.Generator) -> RigRun:
+        """Drive the rig with commands ``U`` (N, k) V at times ``t`` (N,) s."""
+        cfg = self.config
+        t_arr = np.asarray(t, dtype=np.float64)
+        U_cmd = np.asarray(U, dtype=np.float64)
+        if U_cmd.ndim != 2 or U_cmd.shape[1] != cfg.params.n_inputs or U_cmd.shape[0] != t_arr.shape[0]:
+            raise InputError(f"rig {cfg.name}: commands must be (N, {cfg.params.n_inputs}) with N times")
+        U_app = np.clip(U_cmd, -cfg.limit_v, cfg.limit_v)
+        n_sat = int(np.count_nonzero(np.any(np.abs(U_cmd) > cfg.limit_v, axis=1)))
+        Y = simulate(cfg.params, U_app)
+        for effect in self.effects:
+            Y = effect.apply(t_arr, U_app, Y, rng)
+        if np.any(cfg.noise_rms_um > 0):
+            Y = Y + rng.standard_normal(Y.shape) * cfg.noise_rms_um
+        if cfg.quantum_um > 0:
+            Y = np.round(Y / cfg.quantum_um) * cfg.quantum_um
+        return RigRun(U=U_app, Y=Y, n_saturated=n_sat)

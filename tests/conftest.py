@@ -1,0 +1,89 @@
+"""Shared fixtures: rigs, recordings and identifications computed once per session."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mbwpipe.characterize import characterize
+from mbwpipe.formats.rig import load_rig, parse_rig
+from mbwpipe.identify import identify
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def rig_text(D, A, B, G, *, inputs, outputs, noise=0.0, name="test-rig", seed=7, limit=250.0) -> str:
+    """TOML text of a rig with the given model matrices."""
+
+    def mat(M):
+        return "[" + ", ".join("[" + ", ".join(repr(float(v)) for v in row) + "]" for row in np.atleast_2d(M)) + "]"
+
+    return f"""
+format = "mbwpipe.rig"
+version = 1
+name = "{name}"
+seed = {seed}
+sample_rate_hz = 10000.0
+inputs = {list(inputs)!r}
+outputs = {list(outputs)!r}
+[amplifier]
+limit_v = {limit}
+[sensor]
+noise_rms_um = {noise}
+[model]
+D = {mat(D)}
+A = {mat(A)}
+B = {mat(B)}
+Gamma = {mat(G)}
+""".replace("'", '"')
+
+
+@pytest.fixture(scope="session")
+def ideal_rig():
+    return load_rig("pt230_94_ideal")
+
+
+@pytest.fixture(scope="session")
+def noisy_rig():
+    return load_rig("pt230_94")
+
+
+@pytest.fixture(scope="session")
+def ideal_rec(ideal_rig):
+    return characterize(ideal_rig)
+
+
+@pytest.fixture(scope="session")
+def noisy_rec(noisy_rig):
+    return characterize(noisy_rig)
+
+
+@pytest.fixture(scope="session")
+def ideal_fit(ideal_rec):
+    return identify(ideal_rec)
+
+
+@pytest.fixture(scope="session")
+def noisy_fit(noisy_rec):
+    return identify(noisy_rec)
+
+
+def rect_rig(n: int, k: int, *, seed: int = 1, noise: float = 0.0):
+    """A plausible n-output, k-input piezo rig: strong diagonal, weak couplings."""
+    rng = np.random.default_rng(seed)
+    D = rng.uniform(-0.01, 0.01, (n, k))
+    A = D * rng.uniform(0.0, 0.8, (n, k))
+    B = rng.uniform(-2e-4, 2e-4, (n, k))
+    G = rng.uniform(-1e-4, 1e-4, (n, k))
+    for i in range(min(n, k)):
+        D[i, i] = rng.uniform(0.1, 0.2)
+        A[i, i] = D[i, i] * rng.uniform(0.3, 0.45)
+        B[i, i] = rng.uniform(0.004, 0.008)
+        G[i, i] = B[i, i] * rng.uniform(-0.3, 0.3)
+    B[:, n:] = 0.0
+    G[:, n:] = 0.0
+    names_in = ["a", "b", "c", "d"][:k]
+    names_out = ["p", "q", "r", "s"][:n]
+    return parse_rig(rig_text(D, A, B, G, inputs=names_in, outputs=names_out, noise=noise, name=f"rect{n}x{k}"))

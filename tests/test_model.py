@@ -1,0 +1,164 @@
+"""The multivariable Bouc-Wen model (Eq. 4): shapes, exactness, rate independence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.integrate import solve_ivp
+
+from mbwpipe import BoucWenParams, simulate, simulate_state
+from mbwpipe.errors import InputError
+from mbwpipe.protocols import triangle
+
+
+def siso(D=0.17, A=0.06, B=0.007, G=0.0016):
+    return BoucWenParams(D=[[D]], A=[[A]], B=[[B]], Gamma=[[G]])
+
+
+def test_siso_matches_closed_form_on_a_rising_ramp():
+    # u rising from 0 with h >= 0: dh/du = A - (B + Gamma) h  =>  h = A/(B+G) (1 - exp(-(B+G) u))
+    p = siso()
+    u = np.linspace(0.0, 200.0, 2001)
+    h = simulate_state(p, u[:, None])[:, 0]
+    b = 0.007 + 0.0016
+    exact = 0.06 / b * (1 - np.exp(-b * u))
+    np.testing.assert_allclose(h, exact, rtol=0, atol=1e-12)
+
+
+def test_one_jump_equals_a_fine_ramp():
+    # a 200 V step in one sample is integrated as accurately as 20,000 small steps
+    p = siso()
+    coarse = simulate(p, np.array([[0.0], [200.0], [-150.0]]))
+    fine_path = np.concatenate([np.linspace(0, 200, 20001), np.linspace(200, -150, 35001)[1:]])
+    fine = simulate(p, fine_path[:, None])
+    np.testing.assert_allclose(coarse[1], fine[20000], atol=1e-11)
+    np.testing.assert_allclose(coarse[2], fine[-1], atol=1e-11)
+
+
+def test_matches_an_independent_ode_solution(ideal_rig):
+    # the paper's 3x3 model against solve_ivp in the input domain with tight tolerances
+    p = ideal_rig.params
+    t = np.linspace(0, 2.5, 2501)
+    U = np.column_stack([triangle(t, amplitude=200, frequency_hz=0.4), 120 * np.sin(2 * np.pi * 0.7 * t),
+                         -80 * np.sin(2 * np.pi * 1.1 * t)])
+    H = simulate_state(p, U)
+
+    def rhs(s, h, q):
+        du = U[q + 1] - U[q]
+        return p.A @ du - p.B @ (np.abs(du) * h) - p.Gamma @ (du * np.abs(h))
+
+    h = np.zeros(3)
+    ref = [h]
+    for q in range(len(t) - 1):
+        sol = solve_ivp(rhs, (0, 1), h, args=(q,), rtol=1e-12, atol=1e-14, method="DOP853")
+        h = sol.y[:, -1]
+        ref.append(h)
+    np.testing.assert_allclose(H, np.array(ref), atol=1e-9)
+
+
+def test_rate_independence_two_speeds(ideal_rig):
+    # the same voltage path at 0.4 Hz and at 4 Hz, both sampled at 10 kHz
+    p = ideal_rig.params
+    slow_t = np.arange(0, 2.5, 1e-4)
+    fast_t = np.arange(0, 0.25, 1e-4)
+    slow = np.zeros((len(slow_t), 3))
+    fast = np.zeros((len(fast_t), 3))
+    slow[:, 0] = triangle(slow_t, amplitude=200, frequency_hz=0.4)
+    fast[:, 0] = triangle(fast_t, amplitude=200, frequency_hz=4.0)
+    slow[:, 2] = 0.5 * slow[:, 0]
+    fast[:, 2] = 0.5 * fast[:, 0]
+    Ys, Yf = simulate(p, slow), simulate(p, fast)
+    # every 10th slow sample is at the same voltage as a fast sample
+    np.testing.assert_allclose(Ys[::10], Yf, atol=1e-10)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    vertices=st.lists(st.floats(-220, 220), min_size=2, max_size=8),
+    slow=st.integers(2, 40),
+    fast=st.integers(1, 3),
+)
+def test_rate_independence_property(vertices, slow, fast):
+    """Any piecewise-linear path, sampled finely or coarsely through its vertices, gives the same output."""
+    p = BoucWenParams(D=[[0.16, 0.01], [-0.02, 0.18]], A=[[0.06, 0.004], [-0.01, 0.07]],
+                      B=[[0.007, 0.0003], [-0.0002, 0.005]], Gamma=[[0.0015, -0.0001], [0.0001, -0.0004]])
+    v = np.array([0.0, *vertices])
+    def path(m):
+        seg = [np.linspace(a, b, m + 1)[:-1] for a, b in zip(v[:-1], v[1:])]
+        u = np.concatenate(seg + [v[-1:]])
+        return np.column_stack([u, -0.5 * u])
+    Y1 = simulate(p, path(slow * fast))
+    Y2 = simulate(p, path(fast))
+    np.testing.assert_allclose(Y1[::slow], Y2, atol=1e-9)
+
+
+def test_odd_symmetry_reading_of_the_B_term():
+    # with B multiplying the signed state (Eq. 4), y(-U) = -y(U) from h = 0; the |h| reading of Eq. 7 breaks it
+    p = siso(B=0.007, G=0.0016)
+    u = triangle(np.linspace(0, 5, 5001), amplitude=200, frequency_hz=0.4)[:, None]
+    np.testing.assert_allclose(simulate(p, -u), -simulate(p, u), atol=1e-12)
+
+
+@pytest.mark.parametrize("n,k", [(1, 1), (2, 3), (3, 2), (3, 3), (4, 2), (1, 4)])
+def test_shapes(n, k):
+    rng = np.random.default_rng(n * 10 + k)
+    p = BoucWenParams(D=rng.normal(0.1, 0.02, (n, k)), A=rng.normal(0.04, 0.01, (n, k)),
+                      B=np.full((n, k), 0.005), Gamma=np.full((n, k), 0.001))
+    U = rng.uniform(-100, 100, (50, k))
+    Y = simulate(p, U)
+    assert Y.shape == (50, n)
+    assert np.all(np.isfinite(Y))
+    assert p.inputs == tuple(f"u{j + 1}" for j in range(k))
+
+
+def test_over_actuated_padding_columns_have_no_effect():
+    # k > n: columns j >= n of B and Gamma multiply the zero padding of h^ (Sec. III)
+    base = dict(D=[[0.1, 0.02, 0.03]], A=[[0.04, 0.01, 0.01]], B=[[0.005, 0.0, 0.0]], Gamma=[[0.001, 0.0, 0.0]])
+    other = dict(base, B=[[0.005, 0.3, -0.2]], Gamma=[[0.001, 0.5, 0.1]])
+    U = np.random.default_rng(0).uniform(-100, 100, (200, 3))
+    np.testing.assert_array_equal(simulate(BoucWenParams(**base), U), simulate(BoucWenParams(**other), U))
+
+
+def test_under_actuated_extra_states_do_not_feed_back():
+    # k < n: h_i for i >= k is driven by the inputs but never fed back
+    p = BoucWenParams(D=[[0.1], [0.02]], A=[[0.04], [0.01]], B=[[0.005], [0.002]], Gamma=[[0.001], [0.0005]])
+    u = np.linspace(0, 150, 301)[:, None]
+    h = simulate_state(p, u)
+    h0 = simulate_state(BoucWenParams(D=[[0.1]], A=[[0.04]], B=[[0.005]], Gamma=[[0.001]]), u)
+    np.testing.assert_allclose(h[:, 0], h0[:, 0], atol=0)
+    # h_2' = A_21 u' - B_21 |u'| h_1 - G_21 u' |h_1| with u rising: integrate by the trapezoid rule
+    dh = 0.01 - (0.002 + 0.0005) * h0[:, 0]
+    ref = np.concatenate([[0.0], np.cumsum(0.5 * (dh[1:] + dh[:-1]) * np.diff(u[:, 0]))])
+    np.testing.assert_allclose(h[:, 1], ref, atol=1e-5)
+
+
+def test_initial_state():
+    p = siso()
+    Y = simulate(p, np.zeros((3, 1)), h0=[2.0])
+    np.testing.assert_allclose(Y[:, 0], -2.0)
+
+
+def test_params_are_immutable_and_validated():
+    p = siso()
+    with pytest.raises(ValueError):
+        p.D[0, 0] = 1.0
+    with pytest.raises(Exception):
+        p.D = np.zeros((1, 1))  # type: ignore[misc]
+    with pytest.raises(InputError, match="shape"):
+        BoucWenParams(D=[[1.0, 2.0]], A=[[1.0]], B=[[1.0]], Gamma=[[1.0]])
+    with pytest.raises(InputError, match="non-finite"):
+        BoucWenParams(D=[[np.nan]], A=[[1.0]], B=[[1.0]], Gamma=[[1.0]])
+    with pytest.raises(InputError, match="distinct"):
+        BoucWenParams(D=[[1.0, 1.0]], A=[[1.0, 1.0]], B=[[1.0, 1.0]], Gamma=[[1.0, 1.0]], inputs=("x", "x"))
+    assert p.replace(D=[[0.2]]).D[0, 0] == 0.2
+    assert p == siso() and p != siso(D=0.2)
+
+
+def test_simulate_rejects_bad_inputs():
+    p = siso()
+    with pytest.raises(InputError, match="shape"):
+        simulate(p, np.zeros((10, 2)))
+    with pytest.raises(InputError, match="non-finite"):
+        simulate(p, np.array([[0.0], [np.nan]]))
