@@ -102,7 +102,7 @@ def levenberg_marquardt(
                 break
             lam *= 4.0
         if not accepted:
-            message = "no decrease found along the damped step"
+            message = "converged: no further decrease along the damped step"
             converged = cost < np.inf
             break
         small_step = float(np.max(np.abs(step) / np.maximum(np.abs(x), typ))) < rtol ** 0.5

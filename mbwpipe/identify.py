@@ -612,11 +612,10 @@ def identify(rec: Recording, options: IdentifyOptions | None = None, *,
     joint = opts.method == "joint" or (opts.method == "auto" and (has_multi or covered != all_inputs))
     if joint:
         say("joint refinement of all parameters")
-        data = _fit_set(data)
-        params, jac = _fit_joint(params, data, opts, scales, stages)
+        params, jac = _fit_joint(params, _fit_set(data), opts, scales, stages)
     method = "staged+joint" if (has_single and joint) else ("joint" if joint else "staged")
     say("identifiability")
-    used = data if joint else _fit_set([d for d in data if len(d.excited) == 1])
+    used = _fit_set(data) if joint else _fit_set([d for d in data if len(d.excited) == 1])
     ident, null_vectors = _identifiability(params, used, scales, opts.offsets, rec, jac)
     ident["method"] = method
     ident["split_convention"] = SPLIT_CONVENTION if not joint or any(

@@ -185,12 +185,13 @@ def _from_mapping(d: Mapping[str, object], path: Path, opts: LabOptions) -> LabE
 
 def _read_mat(path: Path, opts: LabOptions) -> LabExperiment:
     from scipy.io import loadmat
+    from scipy.io.matlab import MatReadError
 
     try:
         d = loadmat(path)
     except NotImplementedError:
         raise FormatError(f"{path}: MATLAB v7.3 (HDF5) files are not supported; save with -v7") from None
-    except (ValueError, TypeError, OSError) as exc:
+    except (MatReadError, ValueError, TypeError, OSError) as exc:
         raise FormatError(f"{path}: not a readable .mat file ({exc})") from None
     return _from_mapping(d, path, opts)
 

@@ -1,0 +1,151 @@
+"""The command line, end to end through typer's CliRunner."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from mbwpipe import __version__, load_params
+from mbwpipe.cli import app
+from mbwpipe.formats import recording as fmt
+from mbwpipe.formats.recording import read_recording, write_recording
+
+runner = CliRunner()
+
+
+def run(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def assert_clean_error(res, *fragments):
+    assert res.exit_code != 0
+    assert "Traceback" not in res.output and res.exception is None or isinstance(res.exception, SystemExit)
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    errors = [ln for ln in lines if ln.startswith("mbwpipe ")]
+    assert len(errors) == 1 and lines[-1] == errors[0], res.stderr  # progress lines may come before
+    for f in fragments:
+        assert f in errors[0], errors[0]
+
+
+def test_version_and_help():
+    assert run("--version").stdout.strip() == f"mbwpipe {__version__}"
+    res = run("--help")
+    assert res.exit_code == 0
+    for cmd in ("characterize", "ingest", "identify"):
+        assert cmd in res.stdout
+    assert run().exit_code == 2  # no command: help and a usage exit
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory):
+    d = tmp_path_factory.mktemp("chain")
+    res = run("characterize", "--rig", "pt230_94_ideal", "-o", d / "rec.mcap", "-q")
+    assert res.exit_code == 0, res.output
+    res = run("identify", d / "rec.mcap", "-o", d / "params.json", "-q")
+    assert res.exit_code == 0, res.output
+    return d
+
+
+def test_characterize_identify_chain(chain, ideal_rig):
+    rec = read_recording(chain / "rec.mcap")
+    assert len(rec.experiments) == 7 and rec.provenance["rig"] == "pt230.94-ideal"
+    p = load_params(chain / "params.json")
+    np.testing.assert_allclose(np.diag(p.D), np.diag(ideal_rig.params.D), rtol=0.01)
+    body = json.loads((chain / "params.json").read_text())
+    assert body["format"] == "mbwpipe.params" and body["version"] == 1
+    assert body["units"]["B"] == "1/V"
+    prov = body["provenance"]
+    assert len(prov["recording_sha256"]) == 64 and "multi_u" in prov["experiments_used"]
+    assert body["identifiability"]["rank"] == 36
+
+
+def test_identify_is_deterministic(chain, tmp_path):
+    assert run("identify", chain / "rec.mcap", "-o", tmp_path / "p2.json", "-q").exit_code == 0
+    assert (tmp_path / "p2.json").read_bytes() == (chain / "params.json").read_bytes()
+
+
+def test_characterize_seed_determinism(tmp_path):
+    for name in ("a", "b"):
+        assert run("characterize", "--seed", 5, "-o", tmp_path / f"{name}.mcap", "-q").exit_code == 0
+    assert (tmp_path / "a.mcap").read_bytes() == (tmp_path / "b.mcap").read_bytes()
+
+
+def test_ingest_then_identify_siso_lab_data(tmp_path, ideal_rig):
+    # a single-axis actuator measured on a sine, in nm, without time column
+    from mbwpipe import BoucWenParams, simulate
+
+    p = BoucWenParams(D=[[0.15]], A=[[0.05]], B=[[0.006]], Gamma=[[0.001]])
+    t = np.arange(40_000) / 1e4
+    u = 180 * np.sin(2 * np.pi * 1.0 * t)
+    y = simulate(p, u[:, None])[:, 0] + np.random.default_rng(0).normal(0, 0.01, t.size)
+    pd.DataFrame({"volts": u, "disp_nm": y * 1e3}).to_csv(tmp_path / "sine.csv", index=False)
+    res = run("ingest", tmp_path / "sine.csv", "-o", tmp_path / "lab.mcap", "--map", "volts=u_x",
+              "--map", "disp_nm=y_x", "--output-unit", "nm", "--sample-rate", 1e4, "-q")
+    assert res.exit_code == 0, res.output
+    rec = read_recording(tmp_path / "lab.mcap")
+    assert rec.source == "lab" and rec.inputs == ("x",)
+    res = run("identify", tmp_path / "lab.mcap", "-o", tmp_path / "p.json", "-q")
+    assert res.exit_code == 0, res.output
+    got = load_params(tmp_path / "p.json")
+    np.testing.assert_allclose([got.D[0, 0], got.A[0, 0], got.B[0, 0], got.Gamma[0, 0]],
+                               [0.15, 0.05, 0.006, 0.001], rtol=0.03)
+
+
+def test_missing_and_corrupt_files(tmp_path, chain):
+    assert_clean_error(run("identify", tmp_path / "none.mcap", "-o", tmp_path / "p.json"), "no such recording")
+    (tmp_path / "trunc.mcap").write_bytes((chain / "rec.mcap").read_bytes()[:20_000])
+    assert_clean_error(run("identify", tmp_path / "trunc.mcap", "-o", tmp_path / "p.json"), "truncated")
+    (tmp_path / "junk.mcap").write_text("junk")
+    assert_clean_error(run("identify", tmp_path / "junk.mcap", "-o", tmp_path / "p.json"), "corrupt")
+    assert_clean_error(run("characterize", "--rig", tmp_path / "nope.toml", "-o", tmp_path / "r.mcap"), "no such rig")
+    assert not any(p.name in ("p.json", "r.mcap") for p in tmp_path.iterdir())
+
+
+def test_newer_recording_version(tmp_path, chain, monkeypatch):
+    rec = read_recording(chain / "rec.mcap")
+    monkeypatch.setattr(fmt, "FORMAT_VERSION", 2)
+    write_recording(tmp_path / "v2.mcap", rec)
+    monkeypatch.setattr(fmt, "FORMAT_VERSION", 1)
+    assert_clean_error(run("identify", tmp_path / "v2.mcap", "-o", tmp_path / "p.json"), "newer", "upgrade")
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_bad_csv_ingest(tmp_path):
+    pd.DataFrame({"t": [0.0, 1.0, 0.5], "u_x": [0, 1, 2], "y_x": [0, 1, 2]}).to_csv(tmp_path / "a.csv", index=False)
+    assert_clean_error(run("ingest", tmp_path / "a.csv", "-o", tmp_path / "r.mcap"), "not strictly increasing")
+    pd.DataFrame({"t": [0.0, 1.0, 2.0], "u_x": [0, 1, 2]}).to_csv(tmp_path / "b.csv", index=False)
+    assert_clean_error(run("ingest", tmp_path / "b.csv", "-o", tmp_path / "r.mcap"), "no output columns")
+    pd.DataFrame({"t": [0.0, 1.0, 2.0], "u_x": [0, np.nan, 2], "y_x": [0, 1, 2]}).to_csv(tmp_path / "c.csv",
+                                                                                        index=False)
+    assert_clean_error(run("ingest", tmp_path / "c.csv", "-o", tmp_path / "r.mcap"), "NaN")
+    assert_clean_error(run("ingest", tmp_path / "a.csv", "-o", tmp_path / "r.mcap", "--map", "oops"), "OLD=NEW")
+    assert not (tmp_path / "r.mcap").exists()
+
+
+def test_one_by_one_recording_given_three_inputs(tmp_path):
+    pd.DataFrame({"t": np.arange(100) / 1e3, "u_x": np.linspace(0, 100, 100),
+                  "y_x": np.linspace(0, 10, 100)}).to_csv(tmp_path / "s.csv", index=False)
+    assert run("ingest", tmp_path / "s.csv", "-o", tmp_path / "r.mcap", "-q").exit_code == 0
+    res = run("identify", tmp_path / "r.mcap", "-o", tmp_path / "p.json", "--inputs", "x,y,z")
+    assert_clean_error(res, "1 inputs in the recording, 3 requested")
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_identification_that_cannot_converge(tmp_path):
+    pd.DataFrame({"t": np.arange(1000) / 1e3, "u_x": 100 * np.sin(np.arange(1000) / 50),
+                  "y_x": np.zeros(1000)}).to_csv(tmp_path / "flat.csv", index=False)
+    assert run("ingest", tmp_path / "flat.csv", "-o", tmp_path / "r.mcap", "-q").exit_code == 0
+    res = run("identify", tmp_path / "r.mcap", "-o", tmp_path / "p.json")
+    assert_clean_error(res, "identify")
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_inputs_are_never_touched(chain):
+    before = (chain / "rec.mcap").read_bytes()
+    res = run("identify", chain / "rec.mcap", "-o", chain / "rec.mcap")
+    assert_clean_error(res, "also an input")
+    assert (chain / "rec.mcap").read_bytes() == before

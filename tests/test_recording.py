@@ -1,0 +1,158 @@
+"""The recording format: round trips, schema, version and corruption checks."""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from mbwpipe.errors import FormatError, InputError
+from mbwpipe.formats import recording as fmt
+from mbwpipe.formats.recording import Experiment, Recording, read_recording, write_recording
+
+
+def small_recording(N=25_000, k=2, n=3, seed=0):
+    rng = np.random.default_rng(seed)
+    exps = tuple(
+        Experiment(f"e{i}", np.arange(N) / 1e3 + 0.5, rng.normal(size=(N, k)), rng.normal(size=(N, n)),
+                   excited=("a",), kind="test", info={"i": i})
+        for i in range(2)
+    )
+    return Recording(("a", "b")[:k], ("p", "q", "r")[:n], exps, source="lab", provenance={"x": 1})
+
+
+def test_round_trip_is_exact(tmp_path):
+    rec = small_recording()
+    path = tmp_path / "r.mcap"
+    write_recording(path, rec)
+    back = read_recording(path)
+    assert back.inputs == rec.inputs and back.outputs == rec.outputs
+    assert back.source == "lab" and back.seed is None and back.provenance == {"x": 1}
+    for a, b in zip(rec.experiments, back.experiments):
+        assert a.name == b.name and a.excited == b.excited and a.kind == b.kind and a.info == b.info
+        np.testing.assert_array_equal(a.t, b.t)
+        np.testing.assert_array_equal(a.U, b.U)
+        np.testing.assert_array_equal(a.Y, b.Y)
+
+
+def test_same_content_same_bytes(tmp_path):
+    write_recording(tmp_path / "a.mcap", small_recording())
+    write_recording(tmp_path / "b.mcap", small_recording())
+    assert (tmp_path / "a.mcap").read_bytes() == (tmp_path / "b.mcap").read_bytes()
+
+
+def test_blocks_and_schema_decode_with_plain_mcap_tools(tmp_path):
+    # a third party needs only the MCAP library and the declared ros2msg schema
+    rec = small_recording(N=25_000)
+    path = tmp_path / "r.mcap"
+    write_recording(path, rec)
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        schema = next(iter(summary.schemas.values()))
+        assert schema.encoding == "ros2msg" and schema.name == fmt.SCHEMA_NAME
+        assert b"float64[] values" in schema.data
+        counts = summary.statistics.channel_message_counts
+        assert sum(counts.values()) == 2 * 2 * 3  # 2 experiments x (u, y) x 3 blocks of 10,000
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert meta["mbwpipe.recording"]["version"] == "1"
+        for _, channel, msg in reader.iter_messages(topics=["/e0/y"]):
+            assert channel.message_encoding == "cdr"
+            assert json.loads(channel.metadata["columns"]) == ["p", "q", "r"] and channel.metadata["unit"] == "µm"
+            data = msg.data
+            assert data[:4] == b"\x00\x01\x00\x00"
+            first, ncol, nt = struct.unpack_from("<III", data, 4)
+            t = np.frombuffer(data, "<f8", nt, 4 + 16)
+            (nv,) = struct.unpack_from("<I", data, 4 + 16 + 8 * nt)
+            v = np.frombuffer(data, "<f8", nv, 4 + 24 + 8 * nt).reshape(nt, ncol)
+            np.testing.assert_array_equal(t, rec.experiments[0].t[first:first + nt])
+            np.testing.assert_array_equal(v, rec.experiments[0].Y[first:first + nt])
+
+
+def test_newer_version_is_rejected(tmp_path, monkeypatch):
+    monkeypatch.setattr(fmt, "FORMAT_VERSION", 99)
+    path = tmp_path / "new.mcap"
+    write_recording(path, small_recording(N=100))
+    monkeypatch.setattr(fmt, "FORMAT_VERSION", 1)
+    with pytest.raises(FormatError, match="version 99 is newer"):
+        read_recording(path)
+
+
+def test_other_mcap_is_rejected(tmp_path):
+    path = tmp_path / "other.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        w.add_metadata("something", {"format": "rosbag2"})
+        w.finish()
+    with pytest.raises(FormatError, match="not an mbwpipe recording"):
+        read_recording(path)
+
+
+@pytest.mark.parametrize("cut", [10, 5000, -100])
+def test_truncated_and_corrupt_files(tmp_path, cut):
+    good = tmp_path / "g.mcap"
+    write_recording(good, small_recording(N=5000))
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(good.read_bytes()[:cut])
+    with pytest.raises(FormatError):
+        read_recording(bad)
+
+
+def test_not_mcap_and_missing(tmp_path):
+    (tmp_path / "x.mcap").write_text("hello")
+    with pytest.raises(FormatError):
+        read_recording(tmp_path / "x.mcap")
+    with pytest.raises(FormatError, match="no such"):
+        read_recording(tmp_path / "missing.mcap")
+
+
+def test_failed_write_leaves_nothing(tmp_path, monkeypatch):
+    path = tmp_path / "r.mcap"
+
+    def boom(*a, **k):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(fmt, "_encode_block", boom)
+    with pytest.raises(RuntimeError):
+        write_recording(path, small_recording(N=100))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_experiment_validation():
+    t = np.arange(10.0)
+    with pytest.raises(InputError, match="strictly increasing"):
+        Experiment("e", t[::-1], np.zeros((10, 1)), np.zeros((10, 1)))
+    with pytest.raises(InputError, match="NaN"):
+        Experiment("e", t, np.full((10, 1), np.nan), np.zeros((10, 1)))
+    with pytest.raises(InputError, match="samples"):
+        Experiment("e", t, np.zeros((9, 1)), np.zeros((10, 1)))
+    with pytest.raises(InputError, match="name"):
+        Experiment("a b/c", t, np.zeros((10, 1)), np.zeros((10, 1)))
+    e = Experiment("e", t, np.zeros((10, 1)), np.zeros((10, 2)))
+    with pytest.raises(InputError, match="declares"):
+        Recording(("a", "b"), ("p", "q"), (e,))
+    with pytest.raises(InputError, match="duplicate"):
+        Recording(("a",), ("p", "q"), (e, e))
+
+
+def test_select_channels():
+    rec = small_recording(N=100, k=2, n=3)
+    sub = rec.select(None, ["q"])
+    assert sub.outputs == ("q",) and sub.experiments[0].Y.shape == (100, 1)
+    np.testing.assert_array_equal(sub.experiments[0].Y[:, 0], rec.experiments[0].Y[:, 1])
+    with pytest.raises(InputError, match="at rest"):
+        rec.select(["a"], ["q"])  # the random U moves both inputs
+    with pytest.raises(InputError, match="asked for"):
+        rec.select(["a", "b", "zz"])
+
+
+def test_excited_inputs():
+    U = np.zeros((100, 3))
+    U[:, 1] = np.linspace(0, 100, 100)
+    U[:, 2] = 1e-3
+    assert fmt.excited_inputs(U, ("x", "y", "z")) == ("y",)
