@@ -212,3 +212,143 @@ def identify(
     worst_txt = f", worst transfer RMS {worst:.3g} % of range" if worst is not None else ""
     typer.echo(f"{output}: {res.params.n_outputs}x{res.params.n_inputs} model, {res.identifiability['method']}, "
                f"rank {res.identifiability['rank']}/{res.identifiability['n_parameters']}{worst_txt}")
+
+
+@app.command()
+@_guard("compensate")
+def compensate(
+    params_file: Annotated[Path, typer.Argument(metavar="PARAMS", help="Parameter file (.json) from identify.")],
+    reference: Annotated[
+        list[str] | None,
+        typer.Option("--reference", "-r", help="paper (triangles + lissajous), triangles, lissajous, or a CSV "
+                     "file (t, y_<output> in µm). Repeatable."),
+    ] = None,
+    output: Annotated[Path | None, typer.Option("--output", "-o", help="Run log to write (.mcap).")] = None,
+    export: Annotated[
+        Path | None, typer.Option("--export", help="Write the commands for a real rig instead (.csv or .mcap); "
+                                  "nothing is simulated.")
+    ] = None,
+    rig: Annotated[str, typer.Option("--rig", help="Rig to drive (TOML or built-in name).")] = "pt230_94",
+    compensator: Annotated[str, typer.Option("--compensator", help="bouc-wen (Eq. 17-18), linear or inverse-d.")
+                           ] = "bouc-wen",
+    baseline: Annotated[str, typer.Option("--baseline", help="Also run this baseline: linear, inverse-d or none.")
+                        ] = "linear",
+    loop: Annotated[str, typer.Option("--loop", help="Close U -> H(U) -> U exactly, or with the previous state.")
+                    ] = "exact",
+    pinv: Annotated[bool, typer.Option("--pinv", help="Use D^+ even for a square D (e.g. a singular one).")] = False,
+    gain: Annotated[
+        str | None, typer.Option("--gain", help="Gains of the linear baseline, µm/V, comma list (default: the "
+                                 "secant gain of the ±200 V loop; the paper's Fig. 10 uses 0.1333 = 20/150).")
+    ] = None,
+    limit: Annotated[float | None, typer.Option("--limit", help="Amplifier limit, V (default: the rig's, "
+                                                "or 250 V for --export).")] = None,
+    on_saturation: Annotated[str, typer.Option("--on-saturation", help="warn (clamp and go on) or stop.")
+                             ] = "warn",
+    seed: Annotated[int | None, typer.Option("--seed", help="Seed of the rig's noise (default: the rig's).")
+                    ] = None,
+    quiet: Quiet = False,
+) -> None:
+    """Feedforward-compensate a reference with the identified model; run it on a rig or export the commands."""
+    from ._io import sha256_file
+    from .compensate import CompensateOptions, feedforward, run_log
+    from .formats.params import read_params_file
+    from .formats.recording import Experiment, Recording, write_recording
+    from .formats.reference import read_reference_csv, write_command_csv
+    from .formats.rig import load_rig
+    from .references import BUILTIN, Reference, builtin
+
+    if (output is None) == (export is None):
+        raise InputError("give exactly one of --output RUN.mcap (simulate on a rig) or --export CMD.csv|.mcap")
+    if on_saturation not in ("warn", "stop"):
+        raise InputError("--on-saturation takes warn or stop")
+    target = output if output is not None else export
+    assert target is not None
+    _distinct_output(target, params_file)
+    doc = read_params_file(params_file)
+    params = doc.params
+    config = load_rig(rig) if export is None else None
+    rate = config.sample_rate_hz if config is not None else 1e4
+    refs: list[Reference] = []
+    for item in reference or ["paper"]:
+        if item in BUILTIN:
+            refs.extend(builtin(item, params, rate_hz=rate))
+        else:
+            _distinct_output(target, Path(item))
+            name, t, R = read_reference_csv(item, params.outputs)
+            refs.append(Reference(name, t, R, f"from {Path(item).name}"))
+    gains = None if gain is None else tuple(float(g) for g in _csv(gain) or ())
+    lim: float | tuple[float, ...] = (limit if limit is not None else
+                                      (tuple(config.limit_v) if config is not None else 250.0))
+    opts = CompensateOptions(compensator=compensator, loop=loop, limit_v=lim, pinv=pinv,
+                             linear_gain_um_per_v=gains)
+    if on_saturation == "stop":
+        for ref in refs:
+            cmd = feedforward(params, ref.t, ref.R, opts)
+            if cmd.n_saturated:
+                raise InputError(f"reference {ref.name} needs more than the amplifier limits on "
+                                 f"{cmd.n_saturated} samples; lower it or use --on-saturation warn")
+    provenance = {"stage": "compensate", "mbwpipe_version": __version__, "params": params_file.name,
+                  "params_sha256": sha256_file(params_file), "references": [r.name for r in refs],
+                  "compensator": compensator, "loop": loop, "baseline": baseline}
+    if export is not None:
+        if len(refs) != 1:
+            raise InputError(f"--export takes one reference, got {len(refs)} ({', '.join(r.name for r in refs)})")
+        cmd = feedforward(params, refs[0].t, refs[0].R, opts)
+        if export.suffix.lower() == ".mcap":
+            exp = Experiment(refs[0].name, cmd.t, cmd.U, cmd.Y_model, kind="command", R=cmd.R,
+                             info=cmd.info | {"n_saturated": cmd.n_saturated, "y": "model prediction"})
+            write_recording(export, Recording(params.inputs, params.outputs, (exp,), source="command",
+                                              provenance=provenance))
+        else:
+            write_command_csv(export, cmd.t, cmd.U, params.inputs)
+        sat = f", {cmd.n_saturated} samples clamped to the limits" if cmd.n_saturated else ""
+        typer.echo(f"{export}: {cmd.U.shape[0]} commands for inputs {', '.join(params.inputs)}{sat}")
+        return
+    assert config is not None and output is not None
+    say = _say(quiet)
+    say(f"{len(refs)} references on rig {config.name}, compensator {compensator}, baseline {baseline}")
+    run = run_log(params, refs, config, opts, baseline=None if baseline == "none" else baseline, seed=seed,
+                  provenance=provenance | {"rig": config.name})
+    write_recording(output, run)
+    sat = sum(int(e.info.get("n_saturated", 0)) for e in run.experiments)
+    typer.echo(f"{output}: {len(run.experiments)} runs, {sat} saturated samples")
+
+
+@app.command()
+@_guard("evaluate")
+def evaluate(
+    recordings: Annotated[list[Path], typer.Argument(help="Characterisation recordings and/or run logs (.mcap).")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Metrics to write (.json).")],
+    report: Annotated[Path | None, typer.Option("--report", help="Markdown report to write.")] = None,
+    quiet: Quiet = False,
+) -> None:
+    """Hysteresis and coupling ratios (Table I) and tracking errors of recordings and run logs."""
+    from ._io import atomic_output, sha256_file, to_json
+    from .evaluate import evaluate as run
+    from .evaluate import report_markdown
+    from .formats.recording import read_recording
+
+    for r in recordings:
+        _distinct_output(output, r)
+        if report is not None:
+            _distinct_output(report, r)
+    recs = [(p.name, read_recording(p)) for p in recordings]
+    metrics = run(recs)
+    metrics["recordings"] = [{"name": p.name, "sha256": sha256_file(p), "source": rec.source}
+                             for p, (_, rec) in zip(recordings, recs)]
+    text = to_json(metrics).encode()
+    md = report_markdown(metrics).encode() if report is not None else None
+    with atomic_output(output) as fh:
+        if report is not None:
+            with atomic_output(report) as fr:
+                fr.write(md or b"")
+        fh.write(text)
+    parts = []
+    if "before" in metrics:
+        parts.append("before: " + ", ".join(f"h/H {k} {v['ratio_pct']:.1f} %" for k, v in
+                                            metrics["before"]["hysteresis"].items() if v["ratio_pct"] is not None))
+    bw = metrics.get("after", {}).get("bouc-wen")
+    if bw:
+        parts.append("after: " + ", ".join(f"h/H {k} {v['ratio_pct']:.2f} %" for k, v in bw["hysteresis"].items()
+                                           if v["ratio_pct"] is not None))
+    typer.echo(f"{output}: " + ("; ".join(parts) if parts else "metrics written"))

@@ -10,58 +10,67 @@ triangles, where the hysteresis branches switch, are kept exactly).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+from typing import TypeVar
+
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+T = TypeVar("T")
+
 
 @njit(cache=True, nogil=True)
-def _keep_mask(U: NDArray[np.float64], step_v: float, turn_v: float) -> NDArray[np.bool_]:
-    N, k = U.shape
-    keep = np.zeros(N, dtype=np.bool_)
-    keep[0] = True
-    keep[N - 1] = True
-    acc = 0.0
-    # turning points with a hysteresis of turn_v: per input, the running
-    # extreme since the last turn and its index
-    ext = U[0].copy()
-    ext_i = np.zeros(k, dtype=np.int64)
-    direction = np.zeros(k, dtype=np.int64)  # +1 rising, -1 falling, 0 unknown
+def _turns(x: NDArray[np.float64], threshold: float, keep: NDArray[np.bool_]) -> None:
+    """Mark in ``keep`` the turning points of ``x``: extremes followed by a retreat of more than ``threshold``."""
+    N = x.shape[0]
+    direction = 0  # +1 rising, -1 falling, 0 not yet moved
+    ext = x[0]
+    ext_i = 0
     for q in range(1, N):
-        s = 0.0
+        u = x[q]
+        if direction == 0:
+            if abs(u - x[0]) > threshold:
+                direction = 1 if u > x[0] else -1
+                ext = u
+                ext_i = q
+        elif direction == 1:
+            if u > ext:
+                ext = u
+                ext_i = q
+            elif ext - u > threshold:
+                keep[ext_i] = True
+                direction = -1
+                ext = u
+                ext_i = q
+        else:
+            if u < ext:
+                ext = u
+                ext_i = q
+            elif u - ext > threshold:
+                keep[ext_i] = True
+                direction = 1
+                ext = u
+                ext_i = q
+
+
+@njit(cache=True, nogil=True)
+def _path_steps(U: NDArray[np.float64], step_v: float, keep: NDArray[np.bool_]) -> None:
+    N, k = U.shape
+    acc = 0.0
+    for q in range(1, N):
         for j in range(k):
-            s += abs(U[q, j] - U[q - 1, j])
-        acc += s
+            acc += abs(U[q, j] - U[q - 1, j])
         if acc >= step_v:
             keep[q] = True
             acc = 0.0
-        for j in range(k):
-            u = U[q, j]
-            d = direction[j]
-            if d == 0:
-                if u - U[0, j] > turn_v or U[0, j] - u > turn_v:
-                    direction[j] = 1 if u > U[0, j] else -1
-                    ext[j] = u
-                    ext_i[j] = q
-            elif d == 1:
-                if u > ext[j]:
-                    ext[j] = u
-                    ext_i[j] = q
-                elif ext[j] - u > turn_v:
-                    keep[ext_i[j]] = True
-                    direction[j] = -1
-                    ext[j] = u
-                    ext_i[j] = q
-            else:
-                if u < ext[j]:
-                    ext[j] = u
-                    ext_i[j] = q
-                elif u - ext[j] > turn_v:
-                    keep[ext_i[j]] = True
-                    direction[j] = 1
-                    ext[j] = u
-                    ext_i[j] = q
-    return keep
+
+
+def turning_points(x: NDArray[np.float64], *, threshold: float) -> NDArray[np.int64]:
+    """Indices of the turning points of a 1-D signal (extremes with a retreat > ``threshold``)."""
+    keep = np.zeros(len(x), dtype=np.bool_)
+    _turns(np.ascontiguousarray(x, dtype=np.float64), float(threshold), keep)
+    return np.flatnonzero(keep)
 
 
 def decimate_path(U: NDArray[np.float64], *, step_v: float = 0.5) -> NDArray[np.int64]:
@@ -69,4 +78,22 @@ def decimate_path(U: NDArray[np.float64], *, step_v: float = 0.5) -> NDArray[np.
     Ua = np.ascontiguousarray(U, dtype=np.float64)
     if step_v <= 0:
         return np.arange(Ua.shape[0])
-    return np.flatnonzero(_keep_mask(Ua, float(step_v), float(step_v)))
+    keep = np.zeros(Ua.shape[0], dtype=np.bool_)
+    keep[0] = keep[-1] = True
+    _path_steps(Ua, float(step_v), keep)
+    for j in range(Ua.shape[1]):
+        _turns(np.ascontiguousarray(Ua[:, j]), float(step_v), keep)
+    return np.flatnonzero(keep)
+
+
+def largest_amplitude(items: Sequence[T], j: int, signals: Callable[[T], NDArray[np.float64]],
+                      *, within: float = 0.9) -> list[T]:
+    """The items whose input ``j`` (column of ``signals(item)``) reaches at least ``within`` of the largest peak.
+
+    Used to pick the external loops of one-input experiments (paper Sec. VI-B-2).
+    """
+    if not items:
+        return []
+    amp = [float(np.max(np.abs(signals(it)[:, j]))) for it in items]
+    top = max(amp)
+    return [it for it, a in zip(items, amp) if a >= within * top]

@@ -8,8 +8,9 @@ OUT  ?= recordings/paper
 MBW  := $(BIN)/mbwpipe
 
 .PHONY: paper
-paper: $(OUT)/params.json
-	@echo "paper pipeline done: $(OUT)/"
+paper: $(OUT)/report.md
+	@sed -n '/^## Table I/,/^The last column/p' $(OUT)/report.md
+	@echo "paper pipeline done: report in $(OUT)/report.md, figures in $(OUT)/metrics.json"
 
 # Sec. VI-B-1: characterisation (major and minor loops, multi-input run)
 $(OUT)/characterization.mcap: $(STAMP) $(SOURCES) $(wildcard $(RIG))
@@ -18,3 +19,14 @@ $(OUT)/characterization.mcap: $(STAMP) $(SOURCES) $(wildcard $(RIG))
 # Sec. IV / VI-B-2: identification of D, A, B, Gamma
 $(OUT)/params.json: $(OUT)/characterization.mcap
 	$(MBW) identify $< -o $@
+
+# Sec. V, VI-C, VI-D: compensated runs (triangles one axis at a time, the
+# Lissajous scan), each beside the linear feedforward baseline
+$(OUT)/run.mcap: $(OUT)/params.json
+	$(MBW) compensate $< --rig $(RIG) --seed $(SEED) --reference paper --baseline linear -o $@
+
+# Table I and the tracking errors, as JSON and as a Markdown report
+$(OUT)/metrics.json: $(OUT)/characterization.mcap $(OUT)/run.mcap
+	$(MBW) evaluate $^ -o $@ --report $(OUT)/report.md
+
+$(OUT)/report.md: $(OUT)/metrics.json

@@ -9,13 +9,16 @@ Layout of format ``mbwpipe.recording`` version 1
 - Metadata record ``mbwpipe.recording``: ``format``, ``version`` (integer as
   text), ``mbwpipe_version``, ``source`` (``simulated`` or ``lab``), ``seed``
   (text, empty if none), ``inputs`` and ``outputs`` (JSON lists of names),
+  (``source`` is ``command`` for compensator commands exported for a real
+  rig: their ``y`` is the model's prediction),
   ``provenance`` (JSON object).
 - One metadata record ``mbwpipe.experiment`` per experiment, in order:
   ``name``, ``n_samples``, ``excited`` (JSON list of input names), ``kind``,
   ``info`` (JSON object), ``time_offset_ns``.
 - Attachment ``rig.toml`` (media type ``application/toml``) when the
   recording was simulated: the rig configuration it came from.
-- Channels ``/<experiment>/u`` and ``/<experiment>/y``, message encoding
+- Channels ``/<experiment>/u``, ``/<experiment>/y`` and, for run logs of
+  compensate, ``/<experiment>/ref`` (the reference, µm), message encoding
   ``cdr``, schema ``mbwpipe_msgs/msg/SampleBlock`` (``ros2msg``), so that any
   MCAP tool that reads ROS 2 messages decodes them.  Channel metadata gives
   ``experiment``, ``signal``, ``columns`` (JSON list) and ``unit``.  Each
@@ -56,7 +59,7 @@ uint32 n_columns
 float64[] t           # time of each sample, s
 float64[] values      # row-major, len(t) x n_columns
 """
-SOURCES = ("simulated", "lab")
+SOURCES = ("simulated", "lab", "command")  # command: computed for a real rig, y = model prediction
 _CDR_HEADER = b"\x00\x01\x00\x00"  # CDR, little endian
 
 FloatArray = NDArray[np.float64]
@@ -83,6 +86,8 @@ class Experiment:
         Stages never branch on it: they classify from the signals.
     info : dict
         JSON-serialisable details (waveform, saturation counts ...).
+    R : array_like, shape (N, n), optional
+        The reference the outputs were to follow, µm (run logs of compensate).
     """
 
     name: str
@@ -92,6 +97,7 @@ class Experiment:
     excited: tuple[str, ...] = ()
     kind: str = ""
     info: dict[str, Any] = field(default_factory=dict)
+    R: FloatArray | None = None
 
     def __post_init__(self) -> None:
         if not self.name or any(not (c.isalnum() or c in "_-.") for c in self.name):
@@ -110,7 +116,13 @@ class Experiment:
             raise InputError(
                 f"experiment {self.name}: t has {N} samples, U {U.shape[0]}, Y {Y.shape[0]}"
             )
-        for label, arr in (("t", t), ("U", U), ("Y", Y)):
+        R = None
+        if self.R is not None:
+            R = np.ascontiguousarray(self.R, dtype=np.float64)
+            R = R[:, None] if R.ndim == 1 else R
+            if R.shape != Y.shape:
+                raise InputError(f"experiment {self.name}: reference has shape {R.shape}, outputs {Y.shape}")
+        for label, arr in (("t", t), ("U", U), ("Y", Y)) + ((("R", R),) if R is not None else ()):
             if not np.all(np.isfinite(arr)):
                 bad = int(np.argmax(~np.isfinite(arr).reshape(N, -1).all(axis=1)))
                 raise InputError(f"experiment {self.name}: {label} has NaN or infinite values (first at sample {bad})")
@@ -118,8 +130,9 @@ class Experiment:
         if np.any(dt <= 0):
             bad = int(np.argmax(dt <= 0)) + 1
             raise InputError(f"experiment {self.name}: time is not strictly increasing at sample {bad}")
-        for arr in (t, U, Y):
+        for arr in (t, U, Y) + ((R,) if R is not None else ()):
             arr.setflags(write=False)
+        object.__setattr__(self, "R", R)
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "U", U)
         object.__setattr__(self, "Y", Y)
@@ -228,7 +241,8 @@ class Recording:
             if any(x in dropped for x in moved):
                 continue
             exps.append(Experiment(e.name, e.t, e.U[:, ji], e.Y[:, io],
-                                   excited=tuple(x for x in e.excited if x in ins), kind=e.kind, info=e.info))
+                                   excited=tuple(x for x in e.excited if x in ins), kind=e.kind, info=e.info,
+                                   R=None if e.R is None else e.R[:, io]))
         if not exps:
             raise InputError(f"no experiment keeps the inputs other than {list(ins)} at rest")
         return Recording(ins, outs, tuple(exps), self.source, self.seed, self.provenance, self.rig_config)
@@ -324,6 +338,8 @@ def write_recording(path: str | os.PathLike[str], rec: Recording) -> None:
                 },
             )
             groups = (("u", rec.inputs, "V", e.U), ("y", rec.outputs, "µm", e.Y))
+            if e.R is not None:
+                groups += (("ref", rec.outputs, "µm", e.R),)
             chans = []
             for sig, cols, unit, _ in groups:
                 chans.append(
@@ -421,8 +437,10 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
         for em in exp_meta:
             name = em["name"]
             parts = {}
-            for sig in ("u", "y"):
+            for sig in ("u", "y", "ref"):
                 bl = sorted(blocks.get((name, sig), []), key=lambda b: b[0])
+                if not bl and sig == "ref":
+                    continue
                 if not bl:
                     raise FormatError(f"{p}: experiment {name} has no '{sig}' samples")
                 expect = 0
@@ -442,6 +460,7 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
                     excited=tuple(json.loads(em.get("excited", "[]"))),
                     kind=em.get("kind", ""),
                     info=json.loads(em.get("info", "{}")),
+                    R=parts["ref"][1] if "ref" in parts else None,
                 )
             )
         return Recording(

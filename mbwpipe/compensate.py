@@ -1,0 +1,258 @@
+"""compensate: the inverse-multiplicative feedforward compensator (paper Sec. V).
+
+    U = D^-1 (y_ref + H(U))          square D                        (Eq. 16-17)
+    U = D^+  (y_ref + H(U))          under- and over-actuated         (Eq. 18)
+
+The compensator reuses the identified model: no inverse model is fitted.
+It runs causally, sample by sample, as on a real-time board.  The loop
+U -> H(U) -> U is algebraic; two ways to close it (``loop``):
+
+- ``exact`` (default): at each sample the equation is solved by fixed-point
+  iteration on the command, each iterate integrating the model state from
+  the previous sample along the straight voltage path to the candidate
+  command, until the command changes by less than ``tol_v``;
+- ``previous``: the state of the previous sample is used, U_q = P (r_q +
+  h_{q-1}), as a block diagram with a unit delay would; the state then
+  advances with U_q.
+
+Commands are clamped to the amplifier limits (never beyond); saturated
+samples are counted.  Baselines, so that every result can be shown against
+a linear feedforward:
+
+- ``linear``: one constant gain per axis, the secant gain of the model's
+  ±200 V loop (the paper's Fig. 10 uses 20 µm / 150 V; ``linear_gain_um_per_v``
+  sets it);
+- ``inverse-d``: the gain matrix D^-1 (or D^+) alone, without H.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ._kernels import compensator_kernel
+from .errors import InputError
+from .model import BoucWenParams, simulate
+from .protocols import triangle
+
+FloatArray = NDArray[np.float64]
+COMPENSATORS = ("bouc-wen", "linear", "inverse-d")
+LOOPS = ("exact", "previous")
+SINGULAR_RCOND = 1e-10
+
+
+@dataclass(frozen=True)
+class CompensateOptions:
+    """Settings of :func:`feedforward`.
+
+    Parameters
+    ----------
+    compensator : {"bouc-wen", "linear", "inverse-d"}
+    loop : {"exact", "previous"}
+        How the algebraic loop of Eq. 17 is closed (bouc-wen only).
+    limit_v : float or sequence of float
+        Amplifier limit per input, V (symmetric).
+    pinv : bool
+        Use the pseudo-inverse D^+ even when D is square (needed if D is singular).
+    linear_gain_um_per_v : sequence of float, optional
+        Gains of the ``linear`` baseline per output, µm/V (default: secant gain of the ±200 V loop).
+    tol_v : float
+        Convergence tolerance of the exact loop, V.
+    max_iter : int
+        Iteration cap of the exact loop per sample.
+    """
+
+    compensator: str = "bouc-wen"
+    loop: str = "exact"
+    limit_v: float | tuple[float, ...] = 250.0
+    pinv: bool = False
+    linear_gain_um_per_v: tuple[float, ...] | None = None
+    tol_v: float = 1e-9
+    max_iter: int = 100
+
+    def __post_init__(self) -> None:
+        if self.compensator not in COMPENSATORS:
+            raise InputError(f"compensator must be one of {', '.join(COMPENSATORS)}, got {self.compensator!r}")
+        if self.loop not in LOOPS:
+            raise InputError(f"loop must be one of {', '.join(LOOPS)}, got {self.loop!r}")
+        lim = np.atleast_1d(np.asarray(self.limit_v, dtype=float))
+        if np.any(~np.isfinite(lim)) or np.any(lim <= 0):
+            raise InputError("amplifier limits must be positive voltages")
+        if self.tol_v <= 0 or self.max_iter < 1:
+            raise InputError("tol_v must be > 0 and max_iter >= 1")
+
+
+@dataclass(frozen=True)
+class Command:
+    """A computed feedforward: commands and what the model expects of them."""
+
+    t: FloatArray  # (N,) s
+    R: FloatArray  # (N, n) µm, the reference
+    U: FloatArray  # (N, k) V, the commands (within the limits)
+    Y_model: FloatArray  # (N, n) µm, the model output under U
+    n_saturated: int
+    n_unconverged: int
+    mean_iterations: float
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def inverse_gain(D: FloatArray, *, pinv: bool = False) -> FloatArray:
+    """D^-1 for square D (Eq. 16), D^+ otherwise or with ``pinv`` (Eq. 18-19), k x n."""
+    n, k = D.shape
+    s = np.linalg.svd(D, compute_uv=False)
+    rank = int(np.sum(s > SINGULAR_RCOND * s[0])) if s[0] > 0 else 0
+    if n == k and not pinv:
+        if rank < n:
+            raise InputError(
+                f"D is singular (rank {rank} < {n}): some inputs act on the outputs in linearly dependent "
+                "ways, so D^-1 does not exist; use the pseudo-inverse D^+ (--pinv) for a least-squares command"
+            )
+        return np.linalg.inv(D)
+    if rank < min(n, k):
+        raise InputError(f"D has rank {rank} < min(n, k) = {min(n, k)}: the compensator cannot act on every direction")
+    return np.linalg.pinv(D)
+
+
+def secant_gains(params: BoucWenParams, *, amplitude_v: float = 200.0) -> FloatArray:
+    """Per-output gain of the model's ±amplitude loop on its own input, µm/V (direct outputs only)."""
+    m = min(params.n_outputs, params.n_inputs)
+    t = np.arange(2501) / 1000.0
+    g = np.zeros(m)
+    for j in range(m):
+        U = np.zeros((t.size, params.n_inputs))
+        U[:, j] = triangle(t, amplitude=amplitude_v, frequency_hz=0.4)
+        g[j] = float(np.ptp(simulate(params, U)[:, j])) / (2 * amplitude_v)
+    return g
+
+
+def _limits(opts: CompensateOptions, k: int) -> FloatArray:
+    lim = np.atleast_1d(np.asarray(opts.limit_v, dtype=float))
+    if lim.size == 1:
+        lim = np.full(k, float(lim[0]))
+    if lim.shape != (k,):
+        raise InputError(f"need 1 or {k} amplifier limits, got {lim.size}")
+    return lim
+
+
+def _run_kernel(params: BoucWenParams, P: FloatArray, R: FloatArray, lim: FloatArray, exact: bool,
+                opts: CompensateOptions) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+    N, n, k = R.shape[0], params.n_outputs, params.n_inputs
+    U = np.empty((N, k))
+    H = np.empty((N, n))
+    Y = np.empty((N, n))
+    stats = np.zeros(3, dtype=np.int64)
+    kernel = compensator_kernel(n, k)
+    kernel(np.ascontiguousarray(P), params.D, params.A, params.B, params.Gamma, R, lim, np.zeros(n),
+           exact, int(opts.max_iter), float(opts.tol_v), U, H, Y, stats)
+    return U, Y, stats
+
+
+def feedforward(params: BoucWenParams, t: ArrayLike, R: ArrayLike, options: CompensateOptions | None = None) -> Command:
+    """Commands ``U`` (N, k) V that make the model follow ``R`` (N, n) µm (Eq. 17-18).
+
+    Raises
+    ------
+    InputError
+        Shapes that do not match the model, non-finite references, singular D.
+    """
+    opts = options or CompensateOptions()
+    t_arr = np.ascontiguousarray(t, dtype=np.float64).reshape(-1)
+    Ra = np.ascontiguousarray(R, dtype=np.float64)
+    n, k = params.shape
+    if Ra.ndim != 2 or Ra.shape[1] != n or Ra.shape[0] != t_arr.size:
+        raise InputError(f"the reference must be (N, {n}) µm for outputs {list(params.outputs)} with N times")
+    if not (np.all(np.isfinite(Ra)) and np.all(np.isfinite(t_arr))):
+        raise InputError("the reference has non-finite values")
+    lim = _limits(opts, k)
+    info: dict[str, Any] = {"compensator": opts.compensator, "limit_v": lim.tolist()}
+    if opts.compensator == "bouc-wen":
+        P = inverse_gain(params.D, pinv=opts.pinv)
+        U, Y, stats = _run_kernel(params, P, Ra, lim, opts.loop == "exact", opts)
+        info |= {"loop": opts.loop, "tol_v": opts.tol_v, "inverse": "D^-1" if n == k and not opts.pinv else "D^+"}
+        n_sat, n_bad, iters = int(stats[0]), int(stats[1]), float(stats[2]) / max(Ra.shape[0], 1)
+    else:
+        if opts.compensator == "inverse-d":
+            P = inverse_gain(params.D, pinv=opts.pinv)
+            info["inverse"] = "D^-1" if n == k and not opts.pinv else "D^+"
+        else:
+            gains = (np.asarray(opts.linear_gain_um_per_v, dtype=float) if opts.linear_gain_um_per_v is not None
+                     else secant_gains(params))
+            m = min(n, k)
+            if gains.size == 1:
+                gains = np.full(m, float(gains[0]))
+            if gains.shape != (m,) or np.any(gains == 0) or not np.all(np.isfinite(gains)):
+                raise InputError(f"need 1 or {m} non-zero linear gains (µm/V)")
+            P = np.zeros((k, n))
+            P[np.arange(m), np.arange(m)] = 1.0 / gains
+            info["gain_um_per_v"] = gains.tolist()
+        U_raw = Ra @ P.T
+        U = np.clip(U_raw, -lim, lim)
+        n_sat = int(np.count_nonzero(np.any(U != U_raw, axis=1)))
+        Y = simulate(params, U)
+        n_bad, iters = 0, 0.0
+    return Command(t=t_arr, R=Ra, U=U, Y_model=Y, n_saturated=n_sat, n_unconverged=n_bad,
+                   mean_iterations=iters, info=info)
+
+
+def loop_closure_cost(params: BoucWenParams, t: ArrayLike, R: ArrayLike, options: CompensateOptions) -> dict[str, float]:
+    """Model tracking RMS (µm) with the loop solved exactly and with the previous-step state."""
+    out = {}
+    for loop in LOOPS:
+        cmd = feedforward(params, t, R, CompensateOptions(**{**options.__dict__, "compensator": "bouc-wen",
+                                                             "loop": loop}))
+        out[f"{loop}_model_rms_um"] = float(np.sqrt(np.mean((cmd.Y_model - cmd.R) ** 2)))
+        out[f"{loop}_model_max_um"] = float(np.max(np.abs(cmd.Y_model - cmd.R)))
+    return out
+
+
+def run_log(
+    params: BoucWenParams,
+    references: list[Any],
+    rig: Any,
+    options: CompensateOptions,
+    *,
+    baseline: str | None = "linear",
+    seed: int | None = None,
+    provenance: dict[str, Any] | None = None,
+) -> Any:
+    """Drive a simulated rig with the compensator (and a baseline) for each reference.
+
+    Returns a run log :class:`~mbwpipe.formats.recording.Recording`: one
+    experiment per reference and compensator (``<ref>`` for the chosen
+    compensator, ``<ref>.<baseline>`` for the baseline), each with the
+    reference R, the commands U and the measured outputs Y.
+    """
+    from .characterize import experiment_rng
+    from .formats.recording import Experiment, Recording
+    from .rig import SimulatedRig
+
+    plant = SimulatedRig(rig)
+    if plant.outputs != params.outputs or plant.inputs != params.inputs:
+        raise InputError(
+            f"the rig has inputs {list(plant.inputs)} / outputs {list(plant.outputs)}, the parameters "
+            f"{list(params.inputs)} / {list(params.outputs)}"
+        )
+    seed = rig.seed if seed is None else int(seed)
+    runs = [(options.compensator, options)]
+    if baseline and baseline != options.compensator:
+        runs.append((baseline, CompensateOptions(**{**options.__dict__, "compensator": baseline})))
+    exps = []
+    for ref in references:
+        closure = loop_closure_cost(params, ref.t, ref.R, options) if options.compensator == "bouc-wen" else {}
+        for label, opts in runs:
+            cmd = feedforward(params, ref.t, ref.R, opts)
+            name = ref.name if label == options.compensator else f"{ref.name}.{label}"
+            measured = plant.run(cmd.t, cmd.U, rng=experiment_rng(seed, name))
+            info = cmd.info | {"reference": ref.name, "description": ref.description,
+                               "n_saturated": cmd.n_saturated, "n_unconverged": cmd.n_unconverged,
+                               "mean_iterations": cmd.mean_iterations}
+            if label == options.compensator and closure:
+                info["loop_closure"] = closure
+            moved = tuple(x for x, ptp in zip(params.inputs, np.ptp(cmd.U, axis=0)) if ptp > 0)
+            exps.append(Experiment(name, cmd.t, measured.U, measured.Y, excited=moved, kind="run", info=info,
+                                   R=cmd.R))
+    return Recording(params.inputs, params.outputs, tuple(exps), source="simulated", seed=seed,
+                     provenance=provenance or {}, rig_config=rig.text)

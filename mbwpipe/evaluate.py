@@ -1,0 +1,289 @@
+"""evaluate: the paper's measures (Sec. VI-C, VI-D) on recordings and run logs.
+
+Definitions (paper Sec. VI-C, Table I):
+
+- *hysteresis amplitude* h/H of a direct transfer: h is the maximal
+  displacement between the ascending and descending branches of the loop
+  over its range, H the range of displacement.  Before compensation the
+  loop is y_j against U_j (a one-input experiment at its largest amplitude,
+  the external loop); after, y_j against y_ref_j (a run with a reference on
+  axis j alone);
+- *coupling amplitude* H_cpl/H for i != j: H_cpl is the range of y_i when
+  input (or reference) j moves alone, H the range of y_i when its own input
+  (or reference) moves;
+- *tracking error* of every run (the Lissajous scan of Fig. 10, a CSV
+  reference): RMS and maximum of y - y_ref per axis, in µm and in % of the
+  reference's range on that axis.
+
+Branches are split at the turning points of the abscissa (the first,
+virgin rise from the rest state is left out) and averaged in ``N_BINS``
+bins of the abscissa, so that sensor noise does not inflate h and H; the
+gap is taken where both branches have samples.  Experiments are classified
+from the signals (which inputs or references move), never from their names.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import __version__
+from .errors import InputError
+from .formats.recording import Experiment, Recording, excited_inputs
+from .paths import largest_amplitude, turning_points
+
+FloatArray = NDArray[np.float64]
+N_BINS = 100
+FORMAT_NAME = "mbwpipe.metrics"
+FORMAT_VERSION = 1
+
+#: Table I of Habineza et al. 2015 (IEEE TCST), in % (before, after).
+#: "x<-y" is the paper's H^x_{U_y} / H^x_{U_x}.  (The paper prints
+#: 1.0/6.0 = 17.5 % for z; we keep its percentage.)
+PAPER_TABLE_I: dict[str, dict[str, tuple[float, float]]] = {
+    "hysteresis": {"x": (17.2, 2.5), "y": (18.0, 0.0), "z": (17.5, 0.0)},
+    "coupling": {"x<-y": (3.4, 2.2), "x<-z": (3.4, 2.0), "y<-x": (2.1, 2.0), "y<-z": (1.6, 3.0),
+                 "z<-x": (46.6, 8.3), "z<-y": (5.0, 0.0)},
+}
+PAPER_SOURCE = "Habineza, Rakotondrabe, Le Gorrec, IEEE TCST 2015, Table I"
+
+
+@dataclass(frozen=True)
+class LoopStats:
+    """Binned branches of a loop y(x)."""
+
+    gap: float | None  # max |ascending - descending|, unit of y (None: no reversal)
+    range: float  # max - min of the binned branches, unit of y
+    n_reversals: int
+
+
+def loop_stats(x: FloatArray, y: FloatArray, *, n_bins: int = N_BINS) -> LoopStats:
+    """Branch gap and range of the loop ``y(x)`` (see the module docstring)."""
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    span = float(np.ptp(x))
+    if span <= 0:
+        return LoopStats(None, float(np.ptp(y)), 0)
+    tp = turning_points(x, threshold=0.02 * span)
+    if tp.size == 0:
+        return LoopStats(None, float(np.ptp(y)), 0)
+    # each sample takes the direction of the branch it lies on; before the
+    # first turning point (the virgin rise) it stays 0 and is not used
+    bounds = np.concatenate([tp, [x.size - 1]])
+    lab = np.zeros(x.size)
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        lab[a:b + 1] = np.sign(x[b] - x[a])
+    # the branch gap is unchanged by subtracting a common straight line a x + b;
+    # binning the detrended output keeps the within-bin slope from biasing it
+    xs = x
+    slope, icpt = np.polyfit(x[lab != 0], y[lab != 0], 1)
+    ys = y - (slope * x + icpt)
+    used = lab != 0
+    edges = np.linspace(float(xs[used].min()), float(xs[used].max()), n_bins + 1)
+    idx = np.clip(np.searchsorted(edges, xs, side="right") - 1, 0, n_bins - 1)
+    means = {}
+    for sgn in (1.0, -1.0):
+        sel = lab == sgn
+        cnt = np.bincount(idx[sel], minlength=n_bins)
+        tot = np.bincount(idx[sel], weights=ys[sel], minlength=n_bins)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            means[sgn] = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
+    both = np.isfinite(means[1.0]) & np.isfinite(means[-1.0])
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    trend = slope * centres + icpt
+    allm = np.concatenate([(means[s_] + trend)[np.isfinite(means[s_])] for s_ in (1.0, -1.0)])
+    rng = float(np.ptp(allm)) if allm.size else float(np.ptp(y))
+    gap = float(np.max(np.abs(means[1.0][both] - means[-1.0][both]))) if both.any() else None
+    return LoopStats(gap, rng, int(tp.size))
+
+
+def _ratio(num: float | None, den: float) -> float | None:
+    if num is None or den <= 0:
+        return None
+    return 100.0 * num / den
+
+
+def _transfer_table(loops: dict[int, Experiment], abscissa: str, rec_outputs: Sequence[str],
+                    names_in: Sequence[str]) -> dict[str, Any]:
+    """Hysteresis (direct) and coupling ratios from one loop per excited axis j."""
+    n = len(rec_outputs)
+    stats: dict[tuple[int, int], LoopStats] = {}
+    for j, e in loops.items():
+        x = e.U[:, j] if abscissa == "U" else e.R[:, j]  # type: ignore[index]
+        for i in range(n):
+            stats[(i, j)] = loop_stats(x, e.Y[:, i])
+    hyst, coup = {}, {}
+    for (i, j), st in stats.items():
+        if i == j:
+            hyst[rec_outputs[i]] = {"h_um": st.gap, "H_um": st.range, "ratio_pct": _ratio(st.gap, st.range),
+                                    "experiment": loops[j].name}
+    for (i, j), st in stats.items():
+        if i != j:
+            own = stats.get((i, i))
+            H = own.range if own is not None else None
+            coup[f"{rec_outputs[i]}<-{names_in[j]}"] = {
+                "H_cpl_um": st.range, "H_um": H, "ratio_pct": _ratio(st.range, H) if H else None,
+                "experiment": loops[j].name}
+    return {"hysteresis": hyst, "coupling": coup}
+
+
+def _tracking(e: Experiment, outputs: Sequence[str]) -> dict[str, Any]:
+    assert e.R is not None
+    err = e.Y - e.R
+    out = {}
+    for i, name in enumerate(outputs):
+        rng = float(np.ptp(e.R[:, i]))
+        rms = float(np.sqrt(np.mean(err[:, i] ** 2)))
+        mx = float(np.max(np.abs(err[:, i])))
+        out[name] = {"rms_um": rms, "max_um": mx, "ref_range_um": rng,
+                     "rms_pct": _ratio(rms, rng), "max_pct": _ratio(mx, rng)}
+    return out
+
+
+def evaluate(recordings: Sequence[tuple[str, Recording]]) -> dict[str, Any]:
+    """All figures of the recordings (name, recording) as a JSON-serialisable dict (format ``mbwpipe.metrics``)."""
+    if not recordings:
+        raise InputError("no recording to evaluate")
+    first = recordings[0][1]
+    for name, rec in recordings[1:]:
+        if (rec.inputs, rec.outputs) != (first.inputs, first.outputs):
+            raise InputError(f"{name}: inputs/outputs {list(rec.inputs)}/{list(rec.outputs)} differ from "
+                             f"{list(first.inputs)}/{list(first.outputs)}")
+    inputs, outputs = first.inputs, first.outputs
+    open_loop: list[Experiment] = []
+    runs: list[Experiment] = []
+    for name, rec in recordings:
+        mine_open = [e for e in rec.experiments if e.R is None]
+        mine_runs = [e for e in rec.experiments if e.R is not None]
+        if not mine_runs and not any(len(excited_inputs(e.U, inputs)) == 1 for e in mine_open):
+            raise InputError(
+                f"{name}: nothing to evaluate: no experiment moves a single input and none carries a reference "
+                "(a run log without its reference?)"
+            )
+        open_loop += mine_open
+        runs += mine_runs
+    result: dict[str, Any] = {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "mbwpipe_version": __version__,
+        "inputs": list(inputs),
+        "outputs": list(outputs),
+        "definitions": "paper Sec. VI-C; branches binned in %d bins of the abscissa" % N_BINS,
+    }
+    # before: one-input open-loop experiments, external loop of each input
+    single = [e for e in open_loop if len(excited_inputs(e.U, inputs)) == 1]
+    loops = {}
+    for j in range(len(inputs)):
+        mine = [e for e in single if excited_inputs(e.U, inputs) == (inputs[j],)]
+        chosen = largest_amplitude(mine, j, lambda e: e.U)
+        if chosen:
+            loops[j] = chosen[0]
+    if loops:
+        result["before"] = _transfer_table(loops, "U", outputs, inputs)
+    # after: runs with a reference moving on one axis only, per compensator
+    after: dict[str, dict[int, Experiment]] = {}
+    tracking: dict[str, dict[str, Any]] = {}
+    closure: dict[str, Any] = {}
+    saturation: dict[str, int] = {}
+    for e in runs:
+        assert e.R is not None
+        comp = str(e.info.get("compensator", "unknown"))
+        ref = str(e.info.get("reference", e.name))
+        moving = [i for i in range(len(outputs)) if np.ptp(e.R[:, i]) > 1e-9]
+        saturation[e.name] = int(e.info.get("n_saturated", 0))
+        if len(moving) == 1:
+            after.setdefault(comp, {})[moving[0]] = e
+        tracking.setdefault(ref, {})[comp] = _tracking(e, outputs)
+        if "loop_closure" in e.info:
+            closure[ref] = e.info["loop_closure"]
+    if after:
+        result["after"] = {c: _transfer_table(lp, "R", outputs, outputs) for c, lp in after.items()}
+    if tracking:
+        result["tracking"] = tracking
+    if closure:
+        result["loop_closure"] = closure
+    if saturation:
+        result["saturated_samples"] = saturation
+    if set(outputs) == {"x", "y", "z"} and set(inputs) == {"x", "y", "z"}:
+        result["table1"] = _table1(result)
+    return result
+
+
+def _table1(result: dict[str, Any]) -> list[dict[str, Any]]:
+    rows = []
+    after = result.get("after", {}).get("bouc-wen", {})
+    before = result.get("before", {})
+    for group in ("hysteresis", "coupling"):
+        for key, (pb, pa) in PAPER_TABLE_I[group].items():
+            ob = before.get(group, {}).get(key, {}).get("ratio_pct")
+            cell = after.get(group, {}).get(key, {})
+            oa = cell.get("ratio_pct")
+            # the paper prints h, H_cpl and H in µm with one decimal: the same figure at that resolution
+            num = cell.get("h_um", cell.get("H_cpl_um"))
+            den = cell.get("H_um")
+            oa_res = (100.0 * round(num, 1) / round(den, 1)) if num is not None and den and round(den, 1) else None
+            rows.append({"measure": group, "transfer": key, "paper_before_pct": pb, "ours_before_pct": ob,
+                         "diff_before_pp": None if ob is None else ob - pb, "paper_after_pct": pa,
+                         "ours_after_pct": oa, "ours_after_at_paper_resolution_pct": oa_res,
+                         "diff_after_pp": None if oa is None else oa - pa})
+    return rows
+
+
+def _f(v: float | None, fmt: str = "{:.2f}") -> str:
+    return "–" if v is None else fmt.format(v)
+
+
+def report_markdown(metrics: dict[str, Any], *, title: str = "mbwpipe evaluation") -> str:
+    """A Markdown report: Table I side by side with the paper, tracking errors, loop closure."""
+    L = [f"# {title}", ""]
+    if "table1" in metrics:
+        L += ["## Table I: hysteresis and coupling amplitudes (%)", "",
+              f"Paper: {PAPER_SOURCE}. Ours: this run's recordings, compensator `bouc-wen`.", "",
+              "| measure | transfer | paper before | ours before | Δ (pp) | paper after | ours after | Δ (pp) "
+              "| ours after, 0.1 µm |",
+              "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+        for r in metrics["table1"]:
+            L.append(f"| {r['measure']} | {r['transfer']} | {r['paper_before_pct']:.1f} | {_f(r['ours_before_pct'])} | "
+                     f"{_f(r['diff_before_pp'], '{:+.2f}')} | {r['paper_after_pct']:.1f} | "
+                     f"{_f(r['ours_after_pct'])} | {_f(r['diff_after_pp'], '{:+.2f}')} | "
+                     f"{_f(r['ours_after_at_paper_resolution_pct'], '{:.1f}')} |")
+        L += ["", "The last column rounds h, H_cpl and H to 0.1 µm as the paper prints them "
+              "(its 0.0 entries mean below 0.05 µm).", ""]
+    for label, block in [("before compensation", metrics.get("before"))] + [
+            (f"after compensation: `{c}`", b) for c, b in metrics.get("after", {}).items()]:
+        if not block:
+            continue
+        L += [f"## Loops {label}", "", "| transfer | h or H_cpl (µm) | H (µm) | ratio (%) |", "|---|---:|---:|---:|"]
+        for out, v in block["hysteresis"].items():
+            L.append(f"| hysteresis {out} | {_f(v['h_um'], '{:.3f}')} | {_f(v['H_um'], '{:.3f}')} | "
+                     f"{_f(v['ratio_pct'])} |")
+        for key, v in block["coupling"].items():
+            L.append(f"| coupling {key} | {_f(v['H_cpl_um'], '{:.3f}')} | {_f(v['H_um'], '{:.3f}')} | "
+                     f"{_f(v['ratio_pct'])} |")
+        L.append("")
+    if "tracking" in metrics:
+        L += ["## Tracking error (y - y_ref)", "",
+              "| reference | compensator | axis | RMS (µm) | RMS (% of range) | max (µm) | max (% of range) |",
+              "|---|---|---|---:|---:|---:|---:|"]
+        for ref, comps in metrics["tracking"].items():
+            for comp, axes in comps.items():
+                for ax, v in axes.items():
+                    L.append(f"| {ref} | {comp} | {ax} | {v['rms_um']:.4f} | {_f(v['rms_pct'], '{:.3f}')} | "
+                             f"{v['max_um']:.4f} | {_f(v['max_pct'], '{:.3f}')} |")
+        L.append("")
+    if "loop_closure" in metrics:
+        L += ["## Closing the algebraic loop U -> H(U) -> U", "",
+              "Model tracking error (plant = model, no noise) of the two ways to close the loop:", "",
+              "| reference | exact: RMS / max (µm) | previous-step state: RMS / max (µm) |", "|---|---:|---:|"]
+        for ref, v in metrics["loop_closure"].items():
+            L.append(f"| {ref} | {v['exact_model_rms_um']:.2e} / {v['exact_model_max_um']:.2e} | "
+                     f"{v['previous_model_rms_um']:.2e} / {v['previous_model_max_um']:.2e} |")
+        L.append("")
+    sat = {k: v for k, v in metrics.get("saturated_samples", {}).items() if v}
+    L += ["## Amplifier saturation", "", (", ".join(f"{k}: {v} samples" for k, v in sat.items())
+                                          if sat else "No command reached the amplifier limits."), ""]
+    return "\n".join(L)

@@ -1,0 +1,91 @@
+"""Reference trajectories for the compensator (paper Sec. VI-C, VI-D).
+
+- ``triangles``: one experiment per output axis i, a triangle of amplitude
+  a_i at 0.4 Hz for 3 periods on that axis, the others at 0 µm (Fig. 9,
+  Table I "after").  The paper uses ±20 µm on x and y, ±3 µm on z; for other
+  systems a_i is 20/55 of the model's stroke on output i at ±200 V (the
+  paper's x ratio: 20 µm reference for a 55 µm stroke).
+- ``lissajous``: x_ref = 20 sin(2 pi 0.4 t), y_ref = 20 sin(2 pi 0.3 t) µm
+  on the first two outputs (the others at 0), 10 s, one full figure
+  (Fig. 10); for a one-output system the 0.4 Hz sine alone.
+- a CSV file (:mod:`mbwpipe.formats.reference`).
+
+Every reference starts at its value at t = 0 (0 µm for the built-ins).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import InputError
+from .model import BoucWenParams, simulate
+from .protocols import sine, triangle
+
+FloatArray = NDArray[np.float64]
+PAPER_AMPLITUDES_UM = {"x": 20.0, "y": 20.0, "z": 3.0}  # Sec. VI-C
+BUILTIN = ("triangles", "lissajous", "paper")
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A named reference: times (N,) s and desired outputs (N, n) µm."""
+
+    name: str
+    t: FloatArray
+    R: FloatArray
+    description: str = ""
+
+
+def _time(duration_s: float, rate_hz: float) -> FloatArray:
+    return np.arange(int(round(duration_s * rate_hz)) + 1, dtype=np.float64) / rate_hz
+
+
+def triangle_amplitudes(params: BoucWenParams) -> FloatArray:
+    """Amplitude per output, µm: the paper's where the outputs are x, y, z, else 20/55 of the stroke."""
+    if set(params.outputs) == set(PAPER_AMPLITUDES_UM) and params.n_outputs == 3:
+        return np.array([PAPER_AMPLITUDES_UM[o] for o in params.outputs])
+    t = _time(2.5, 1000.0)
+    amp = np.zeros(params.n_outputs)
+    for i in range(params.n_outputs):
+        j = min(i, params.n_inputs - 1)
+        U = np.zeros((t.size, params.n_inputs))
+        U[:, j] = triangle(t, amplitude=200.0, frequency_hz=0.4)
+        amp[i] = 20.0 / 55.0 * float(np.ptp(simulate(params, U)[:, i]))
+    return amp
+
+
+def triangles(params: BoucWenParams, *, rate_hz: float = 1e4, amplitudes_um: FloatArray | None = None,
+              frequency_hz: float = 0.4, periods: int = 3) -> list[Reference]:
+    """One triangle reference per output axis, the others at 0 µm."""
+    amps = triangle_amplitudes(params) if amplitudes_um is None else np.asarray(amplitudes_um, dtype=float)
+    t = _time(periods / frequency_hz, rate_hz)
+    out = []
+    for i, name in enumerate(params.outputs):
+        R = np.zeros((t.size, params.n_outputs))
+        R[:, i] = triangle(t, amplitude=float(amps[i]), frequency_hz=frequency_hz)
+        out.append(Reference(f"tri_{name}", t, R, f"triangle ±{amps[i]:g} µm, {frequency_hz:g} Hz on {name}"))
+    return out
+
+
+def lissajous(params: BoucWenParams, *, rate_hz: float = 1e4, amplitude_um: float = 20.0) -> Reference:
+    """The paper's Lissajous scan (Fig. 10) on the first two outputs."""
+    t = _time(10.0, rate_hz)
+    R = np.zeros((t.size, params.n_outputs))
+    R[:, 0] = sine(t, amplitude=amplitude_um, frequency_hz=0.4)
+    if params.n_outputs > 1:
+        R[:, 1] = sine(t, amplitude=amplitude_um, frequency_hz=0.3)
+    return Reference("lissajous", t, R, f"Lissajous {amplitude_um:g} µm at 0.4 / 0.3 Hz")
+
+
+def builtin(name: str, params: BoucWenParams, *, rate_hz: float = 1e4) -> list[Reference]:
+    """A built-in reference set: ``triangles``, ``lissajous`` or ``paper`` (both)."""
+    if name == "triangles":
+        return triangles(params, rate_hz=rate_hz)
+    if name == "lissajous":
+        return [lissajous(params, rate_hz=rate_hz)]
+    if name == "paper":
+        return triangles(params, rate_hz=rate_hz) + [lissajous(params, rate_hz=rate_hz)]
+    raise InputError(f"unknown reference {name!r}: give a CSV file or one of {', '.join(BUILTIN)}")
