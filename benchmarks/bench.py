@@ -7,6 +7,8 @@ the measured value, the baseline and their ratio.  Targets (issue 2):
   scipy's solve_ivp on the same ODE);
 - read 1 M samples x 6 channels well under 1 s (baseline: reading the same
   bytes raw with numpy);
+- one compensator step (3x3) in under 1 µs per sample (baseline: the
+  previous-step compensator written per sample in numpy, Euler steps);
 - identify the full 3x3 model from a characterisation recording in < 2 s
   of wall time, process start included (baseline: ``mbwpipe --version``,
   the bare process start).
@@ -104,10 +106,40 @@ def bench_identify(tmp: Path) -> None:
     line("identify 3x3 (wall, process incl.)", f"{w:.2f} s", f"{b:.2f} s", w / b, "< 2 s")
 
 
+def bench_compensator() -> None:
+    from mbwpipe.compensate import CompensateOptions, feedforward
+    from mbwpipe.references import lissajous
+
+    p = load_rig("pt230_94_ideal").params
+    ref = lissajous(p)
+    for loop in ("exact", "previous"):
+        opts = CompensateOptions(loop=loop)
+        feedforward(p, ref.t[:10], ref.R[:10], opts)
+        dt = best_of(lambda: feedforward(p, ref.t, ref.R, opts), 3)
+        # baseline: the same previous-step compensator written per sample in numpy
+        P = np.linalg.inv(p.D)
+        Nb = 2000
+
+        def numpy_loop():
+            h = np.zeros(3)
+            up = np.zeros(3)
+            for q in range(Nb):
+                u = P @ (ref.R[q] + h)
+                du = u - up
+                h = h + p.A @ du - p.B @ (np.abs(du) * h) - p.Gamma @ (du * np.abs(h))
+                up = u
+
+        base = best_of(numpy_loop, 3) / Nb
+        us = dt / ref.t.size * 1e6
+        line(f"compensator step 3x3, {loop} loop", f"{us:.3f} us", f"{base * 1e6:.1f} us", base * 1e6 / us,
+             "< 1 us per sample")
+
+
 def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         bench_simulate()
+        bench_compensator()
         bench_read(tmp)
         bench_identify(tmp)
 

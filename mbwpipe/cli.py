@@ -208,8 +208,11 @@ def identify(
     }
     save_params(output, ParamsFile(res.params, fit=res.fit, identifiability=res.identifiability,
                                    provenance=provenance))
-    worst = res.fit["worst_transfer_rms_pct"]
-    worst_txt = f", worst transfer RMS {worst:.3g} % of range" if worst is not None else ""
+    tr = res.fit["transfers"]
+    direct = [v["rms_pct"] for key, v in tr.items() if key.split("<-")[0] == key.split("<-")[1] and v["rms_pct"]]
+    worst_um = max((v["rms_um"] for v in tr.values()), default=None)
+    worst_txt = (f", direct transfers RMS <= {max(direct):.3g} % of range" if direct else "") + (
+        f", every transfer RMS <= {worst_um:.3g} µm" if worst_um is not None else "")
     typer.echo(f"{output}: {res.params.n_outputs}x{res.params.n_inputs} model, {res.identifiability['method']}, "
                f"rank {res.identifiability['rank']}/{res.identifiability['n_parameters']}{worst_txt}")
 

@@ -71,7 +71,7 @@ class CompensateOptions:
     pinv: bool = False
     linear_gain_um_per_v: tuple[float, ...] | None = None
     tol_v: float = 1e-9
-    max_iter: int = 100
+    max_iter: int = 1000
 
     def __post_init__(self) -> None:
         if self.compensator not in COMPENSATORS:
@@ -111,9 +111,8 @@ def inverse_gain(D: FloatArray, *, pinv: bool = False) -> FloatArray:
                 "ways, so D^-1 does not exist; use the pseudo-inverse D^+ (--pinv) for a least-squares command"
             )
         return np.linalg.inv(D)
-    if rank < min(n, k):
-        raise InputError(f"D has rank {rank} < min(n, k) = {min(n, k)}: the compensator cannot act on every direction")
-    return np.linalg.pinv(D)
+    # rank-deficient D: D^+ still gives the minimum-norm least-squares command
+    return np.linalg.pinv(D, rcond=SINGULAR_RCOND)
 
 
 def secant_gains(params: BoucWenParams, *, amplitude_v: float = 200.0) -> FloatArray:

@@ -149,3 +149,77 @@ def test_inputs_are_never_touched(chain):
     res = run("identify", chain / "rec.mcap", "-o", chain / "rec.mcap")
     assert_clean_error(res, "also an input")
     assert (chain / "rec.mcap").read_bytes() == before
+
+
+def test_compensate_evaluate_chain(chain):
+    res = run("compensate", chain / "params.json", "--rig", "pt230_94_ideal", "-o", chain / "run.mcap", "-q")
+    assert res.exit_code == 0, res.output
+    run_rec = read_recording(chain / "run.mcap")
+    names = {e.name for e in run_rec.experiments}
+    assert {"tri_x", "tri_y", "tri_z", "lissajous", "lissajous.linear"} <= names
+    assert all(e.R is not None for e in run_rec.experiments)
+    res = run("evaluate", chain / "rec.mcap", chain / "run.mcap", "-o", chain / "metrics.json",
+              "--report", chain / "report.md", "-q")
+    assert res.exit_code == 0, res.output
+    m = json.loads((chain / "metrics.json").read_text())
+    assert m["format"] == "mbwpipe.metrics" and m["version"] == 1
+    assert len(m["recordings"]) == 2 and len(m["table1"]) == 9
+    assert m["tracking"]["lissajous"]["bouc-wen"]["x"]["rms_pct"] < 0.2
+    md = (chain / "report.md").read_text()
+    assert "## Table I" in md and "| hysteresis | x | 17.2 |" in md
+
+
+def test_export_commands(chain, tmp_path, ideal_rig):
+    ref = tmp_path / "scan.csv"
+    t = np.arange(2000) / 1e4
+    pd.DataFrame({"t": t, "y_x": 5 * np.sin(2 * np.pi * 5 * t), "y_y": 0 * t, "y_z": 0 * t}).to_csv(ref, index=False)
+    res = run("compensate", chain / "params.json", "--reference", ref, "--export", tmp_path / "cmd.csv")
+    assert res.exit_code == 0, res.output
+    cmd = pd.read_csv(tmp_path / "cmd.csv")
+    assert list(cmd.columns) == ["t", "u_x", "u_y", "u_z"] and len(cmd) == 2000
+    from mbwpipe import simulate
+
+    y = simulate(ideal_rig.params, cmd[["u_x", "u_y", "u_z"]].to_numpy())
+    np.testing.assert_allclose(y[:, 0], 5 * np.sin(2 * np.pi * 5 * t), atol=1e-4)
+    res = run("compensate", chain / "params.json", "-r", ref, "--export", tmp_path / "cmd.mcap")
+    assert res.exit_code == 0, res.output
+    assert read_recording(tmp_path / "cmd.mcap").source == "command"
+
+
+def test_compensate_bad_inputs(chain, tmp_path):
+    ref = tmp_path / "xy.csv"
+    pd.DataFrame({"t": [0.0, 1.0], "y_x": [0.0, 1.0], "y_y": [0.0, 1.0]}).to_csv(ref, index=False)
+    res = run("compensate", chain / "params.json", "-r", ref, "--export", tmp_path / "c.csv")
+    assert_clean_error(res, "do not match", "missing y_z")
+    big = tmp_path / "big.csv"
+    pd.DataFrame({"t": [0.0, 1.0], "y_x": [0.0, 80.0], "y_y": [0.0, 0.0], "y_z": [0.0, 0.0]}).to_csv(big, index=False)
+    res = run("compensate", chain / "params.json", "-r", big, "-o", tmp_path / "r.mcap", "--on-saturation", "stop")
+    assert_clean_error(res, "amplifier limits")
+    res = run("compensate", chain / "params.json", "-r", big, "--export", tmp_path / "c.csv")
+    assert res.exit_code == 0 and "clamped" in res.stdout
+    assert_clean_error(run("compensate", chain / "params.json", "--export", tmp_path / "c2.csv"), "one reference")
+    assert not (tmp_path / "r.mcap").exists() and not (tmp_path / "c2.csv").exists()
+
+
+def test_singular_D_on_the_command_line(tmp_path):
+    from mbwpipe import BoucWenParams, save_params
+
+    D = [[0.1, 0.2], [0.05, 0.1]]
+    save_params(tmp_path / "p.json", BoucWenParams(D=D, A=D, B=[[0.0, 0], [0, 0.0]], Gamma=[[0.0, 0], [0, 0.0]],
+                                                   inputs=("a", "b"), outputs=("a", "b")))
+    ref = tmp_path / "r.csv"
+    pd.DataFrame({"t": [0.0, 1.0], "y_a": [0.0, 1.0], "y_b": [0.0, 0.5]}).to_csv(ref, index=False)
+    res = run("compensate", tmp_path / "p.json", "-r", ref, "--export", tmp_path / "c.csv")
+    assert_clean_error(res, "singular", "--pinv")
+    res = run("compensate", tmp_path / "p.json", "-r", ref, "--export", tmp_path / "c.csv", "--pinv")
+    assert res.exit_code == 0, res.output
+
+
+def test_evaluate_run_log_without_reference(tmp_path):
+    t = np.arange(1000) / 1e3
+    pd.DataFrame({"t": t, "u_x": 100 * np.sin(t), "u_y": 100 * np.cos(t), "y_x": np.sin(t),
+                  "y_y": np.cos(t)}).to_csv(tmp_path / "run.csv", index=False)
+    assert run("ingest", tmp_path / "run.csv", "-o", tmp_path / "run.mcap", "-q").exit_code == 0
+    res = run("evaluate", tmp_path / "run.mcap", "-o", tmp_path / "m.json")
+    assert_clean_error(res, "without its reference")
+    assert not (tmp_path / "m.json").exists()
