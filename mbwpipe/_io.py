@@ -80,3 +80,25 @@ def to_json(obj: object, *, indent: int = 2) -> str:
         return json.dumps(o, ensure_ascii=False, allow_nan=False)
 
     return enc(obj, 0) + "\n"
+
+
+def check_version(origin: object, what: str, version: object, supported: int) -> int:
+    """Validate an integer format version: an error names the file, the format and both versions.
+
+    Raises :class:`mbwpipe.errors.FormatError` for a missing, invalid or newer version.
+    """
+    from . import __version__
+    from .errors import FormatError
+
+    try:
+        v = int(version)  # type: ignore[call-overload]
+    except (TypeError, ValueError):
+        raise FormatError(f"{origin}: unreadable {what} format version {version!r}") from None
+    if isinstance(version, bool) or v < 1 or (isinstance(version, float) and version != v):
+        raise FormatError(f"{origin}: invalid {what} format version {version!r}")
+    if v > supported:
+        raise FormatError(
+            f"{origin}: {what} format version {v} is newer than this mbwpipe {__version__} reads "
+            f"(up to {supported}); upgrade mbwpipe"
+        )
+    return v

@@ -272,6 +272,12 @@ def kernel_source(n: int, k: int) -> str:
     return "\n".join(L) + "\n"
 
 
+def _clamp(var: str, j: int, ind: str) -> list[str]:
+    """Lines clamping ``var`` to ``±lim{j}`` and flagging ``sat``."""
+    return [f"{ind}if {var} > lim{j}:", f"{ind}    {var} = lim{j}", f"{ind}    sat = True",
+            f"{ind}elif {var} < -lim{j}:", f"{ind}    {var} = -lim{j}", f"{ind}    sat = True"]
+
+
 def compensator_source(n: int, k: int) -> str:
     """Python source of the inverse-multiplicative compensator (Eq. 17-18) for n outputs, k inputs.
 
@@ -316,12 +322,7 @@ def compensator_source(n: int, k: int) -> str:
     for j in range(k):
         terms = " + ".join(f"P{j}_{i} * (r{i}_ + g{i})" for i in range(n))
         L.append(f"{ind}u{j} = {terms}")
-        L.append(f"{ind}if u{j} > lim{j}:")
-        L.append(f"{ind}    u{j} = lim{j}")
-        L.append(f"{ind}    sat = True")
-        L.append(f"{ind}elif u{j} < -lim{j}:")
-        L.append(f"{ind}    u{j} = -lim{j}")
-        L.append(f"{ind}    sat = True")
+        L += _clamp(f"u{j}", j, ind)
     L.append(f"{ind}its = maxit if exact else 1")
     L.append(f"{ind}conv = not exact")
     L.append(f"{ind}for fp in range(its):")
@@ -339,12 +340,7 @@ def compensator_source(n: int, k: int) -> str:
     for j in range(k):
         terms = " + ".join(f"P{j}_{i} * (r{i}_ + h{i})" for i in range(n))
         L.append(f"{ind2}v{j} = {terms}")
-        L.append(f"{ind2}if v{j} > lim{j}:")
-        L.append(f"{ind2}    v{j} = lim{j}")
-        L.append(f"{ind2}    sat = True")
-        L.append(f"{ind2}elif v{j} < -lim{j}:")
-        L.append(f"{ind2}    v{j} = -lim{j}")
-        L.append(f"{ind2}    sat = True")
+        L += _clamp(f"v{j}", j, ind2)
         L.append(f"{ind2}diff = max(diff, abs(v{j} - u{j}))")
         L.append(f"{ind2}u{j} = v{j}")
     L.append(f"{ind2}if diff <= tol:")

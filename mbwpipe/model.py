@@ -15,6 +15,7 @@ Array convention, everywhere in mbwpipe: time on axis 0, channels on axis 1,
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -76,6 +77,11 @@ class BoucWenParams:
             raise InputError(f"need {n} distinct output names, got {list(outputs)}")
         object.__setattr__(self, "inputs", inputs)
         object.__setattr__(self, "outputs", outputs)
+
+    @classmethod
+    def from_mapping(cls, m: Any, *, inputs: Any, outputs: Any) -> BoucWenParams:
+        """From a mapping with keys ``D``, ``A``, ``B``, ``Gamma`` (n x k nested lists); KeyError if one lacks."""
+        return cls(D=m["D"], A=m["A"], B=m["B"], Gamma=m["Gamma"], inputs=tuple(inputs), outputs=tuple(outputs))
 
     @property
     def n_outputs(self) -> int:

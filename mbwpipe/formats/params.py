@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import __version__
-from .._io import to_json, write_bytes_atomic
+from .._io import check_version, to_json, write_bytes_atomic
 from ..errors import FormatError, InputError
 from ..model import BoucWenParams
 
@@ -84,23 +84,9 @@ def read_params_file(path: str | os.PathLike[str]) -> ParamsFile:
         raise FormatError(f"{p}: not a JSON parameter file ({exc})") from None
     if not isinstance(body, dict) or body.get("format") != FORMAT_NAME:
         raise FormatError(f"{p}: not an {FORMAT_NAME} file")
-    version = body.get("version")
-    if not isinstance(version, int) or version < 1:
-        raise FormatError(f"{p}: invalid parameter format version {version!r}")
-    if version > FORMAT_VERSION:
-        raise FormatError(
-            f"{p}: parameter format version {version} is newer than this mbwpipe {__version__} "
-            f"reads (up to {FORMAT_VERSION}); upgrade mbwpipe"
-        )
+    check_version(p, "parameter", body.get("version"), FORMAT_VERSION)
     try:
-        params = BoucWenParams(
-            D=body["D"],
-            A=body["A"],
-            B=body["B"],
-            Gamma=body["Gamma"],
-            inputs=tuple(body["inputs"]),
-            outputs=tuple(body["outputs"]),
-        )
+        params = BoucWenParams.from_mapping(body, inputs=body["inputs"], outputs=body["outputs"])
     except KeyError as exc:
         raise FormatError(f"{p}: parameter file lacks {exc}") from None
     except (InputError, TypeError, ValueError) as exc:

@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .. import __version__
-from .._io import atomic_output
+from .._io import atomic_output, check_version
 from ..errors import FormatError, InputError
 
 FORMAT_NAME = "mbwpipe.recording"
@@ -367,18 +367,7 @@ def write_recording(path: str | os.PathLike[str], rec: Recording) -> None:
 def _check_header(meta: dict[str, str], path: Path) -> int:
     if meta.get("format") != FORMAT_NAME:
         raise FormatError(f"{path}: not an {FORMAT_NAME} file (format {meta.get('format')!r})")
-    try:
-        version = int(meta.get("version", ""))
-    except ValueError:
-        raise FormatError(f"{path}: unreadable format version {meta.get('version')!r}") from None
-    if version > FORMAT_VERSION:
-        raise FormatError(
-            f"{path}: recording format version {version} is newer than this mbwpipe "
-            f"{__version__} reads (up to {FORMAT_VERSION}); upgrade mbwpipe"
-        )
-    if version < 1:
-        raise FormatError(f"{path}: invalid recording format version {version}")
-    return version
+    return check_version(path, "recording", meta.get("version", ""), FORMAT_VERSION)
 
 
 def read_recording(path: str | os.PathLike[str]) -> Recording:

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .._io import check_version
 from ..errors import FormatError, InputError
 from ..model import BoucWenParams
 
@@ -105,21 +106,9 @@ def parse_rig(text: str, *, origin: str = "<rig>") -> RigConfig:
         raise FormatError(f"{origin}: not valid TOML ({exc})") from None
     if doc.get("format") != FORMAT_NAME:
         raise FormatError(f"{origin}: not an {FORMAT_NAME} file (needs format = \"{FORMAT_NAME}\")")
-    version = doc.get("version")
-    if not isinstance(version, int) or version < 1:
-        raise FormatError(f"{origin}: invalid rig format version {version!r}")
-    if version > FORMAT_VERSION:
-        raise FormatError(f"{origin}: rig format version {version} is newer than this mbwpipe reads ({FORMAT_VERSION})")
+    check_version(origin, "rig", doc.get("version"), FORMAT_VERSION)
     try:
-        model = doc["model"]
-        params = BoucWenParams(
-            D=model["D"],
-            A=model["A"],
-            B=model["B"],
-            Gamma=model["Gamma"],
-            inputs=tuple(doc["inputs"]),
-            outputs=tuple(doc["outputs"]),
-        )
+        params = BoucWenParams.from_mapping(doc["model"], inputs=doc["inputs"], outputs=doc["outputs"])
         k, n = params.n_inputs, params.n_outputs
         amp = doc.get("amplifier", {})
         sensor = doc.get("sensor", {})
