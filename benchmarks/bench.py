@@ -5,6 +5,8 @@ the measured value, the baseline and their ratio.  Targets (issue 2):
 
 - simulate the 3x3 model at >= 50 M samples/s on one core (baseline:
   scipy's solve_ivp on the same ODE);
+- generate the full standard suite on the realistic rig in < 5 s
+  (baseline: the paper suite on the ideal rig);
 - read 1 M samples x 6 channels well under 1 s (baseline: reading the same
   bytes raw with numpy);
 - one compensator step (3x3) in under 1 µs per sample (baseline: the
@@ -135,11 +137,21 @@ def bench_compensator() -> None:
              "< 1 us per sample")
 
 
+def bench_suite() -> None:
+    ideal, real = load_rig("pt230_94_ideal"), load_rig("pt230_94")
+    characterize(real, suite="standard")
+    base = best_of(lambda: characterize(ideal, suite="paper"), 3)
+    t = best_of(lambda: characterize(real, suite="standard"), 3)
+    line("standard suite, realistic rig", f"{t:.2f} s", f"{base:.2f} s", t / base, "< 5 s (baseline: paper "
+         "suite, ideal rig)")
+
+
 def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         bench_simulate()
         bench_compensator()
+        bench_suite()
         bench_read(tmp)
         bench_identify(tmp)
 

@@ -103,7 +103,7 @@ Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress messages
 def characterize(
     output: Annotated[Path, typer.Option("--output", "-o", help="Recording to write (.mcap).")],
     rig: Annotated[
-        str, typer.Option("--rig", help="Rig file (TOML) or built-in rig name (pt230_94, pt230_94_ideal).")
+        str, typer.Option("--rig", help="Rig file (TOML) or built-in rig: pt230_94 (realistic), pt230_94_noise, pt230_94_ideal.")
     ] = "pt230_94",
     suite: Annotated[str, typer.Option("--suite", help="Protocol suite (see mbwpipe.protocols).")] = "paper",
     seed: Annotated[int | None, typer.Option("--seed", help="Seed of noise and effects (default: the rig's).")] = None,
@@ -355,3 +355,27 @@ def evaluate(
         parts.append("after: " + ", ".join(f"h/H {k} {v['ratio_pct']:.2f} %" for k, v in bw["hysteresis"].items()
                                            if v["ratio_pct"] is not None))
     typer.echo(f"{output}: " + ("; ".join(parts) if parts else "metrics written"))
+
+
+@app.command()
+@_guard("scenario")
+def scenario(
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the scenario (effect, axes, magnitude, noise).")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Recording to write (.mcap), effect withheld.")],
+    truth: Annotated[Path, typer.Option("--truth", help="Sealed truth to write (.json), for a scorer only.")],
+    suite: Annotated[str, typer.Option("--suite", help="Protocol suite.")] = "standard",
+    quiet: Quiet = False,
+) -> None:
+    """Draw a blind-test rig scenario from a seed: the recording and, apart, its sealed truth."""
+    from ._io import atomic_output, to_json
+    from .formats.recording import write_recording
+    from .scenario import draw, record
+
+    if output.resolve() == truth.resolve():
+        raise InputError("--output and --truth must be different files")
+    sc = draw(seed)
+    rec = record(sc, suite=suite)
+    with atomic_output(truth) as fh:
+        write_recording(output, rec)
+        fh.write(to_json(sc.truth()).encode())
+    typer.echo(f"{output}: scenario {seed}, {len(rec.experiments)} experiments (truth sealed in {truth})")

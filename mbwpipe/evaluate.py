@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from . import __version__
 from .errors import InputError
 from .formats.recording import Experiment, Recording, excited_inputs
-from .paths import largest_amplitude, turning_points
+from .paths import external_loops, turning_points
 
 FloatArray = NDArray[np.float64]
 N_BINS = 100
@@ -179,7 +179,7 @@ def evaluate(recordings: Sequence[tuple[str, Recording]]) -> dict[str, Any]:
     loops = {}
     for j in range(len(inputs)):
         mine = [e for e in single if excited_inputs(e.U, inputs) == (inputs[j],)]
-        chosen = largest_amplitude(mine, j, lambda e: e.U)
+        chosen = external_loops(mine, j, lambda e: (e.t, e.U))
         if chosen:
             loops[j] = chosen[0]
     if loops:

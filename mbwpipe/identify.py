@@ -47,7 +47,7 @@ from .formats.recording import Experiment, Recording, excited_inputs
 from ._kernels import path_kernel
 from .model import BoucWenParams, simulate, simulate_state
 from ._lsq import LMResult, levenberg_marquardt
-from .paths import decimate_path, largest_amplitude
+from .paths import decimate_path, external_loops
 
 FloatArray = NDArray[np.float64]
 
@@ -143,7 +143,7 @@ def _prepare(rec: Recording, opts: IdentifyOptions) -> list[_Data]:
 
 def _largest(data: Sequence[_Data], j: int) -> list[_Data]:
     """One-input experiments on input j at (within 10 % of) their largest amplitude: the external loops."""
-    return largest_amplitude([d for d in data if d.excited == (j,)], j, lambda d: d.full.U)
+    return external_loops([d for d in data if d.excited == (j,)], j, lambda d: (d.full.t, d.full.U))
 
 
 def _fit_set(data: Sequence[_Data]) -> list[_Data]:

@@ -86,14 +86,24 @@ def decimate_path(U: NDArray[np.float64], *, step_v: float = 0.5) -> NDArray[np.
     return np.flatnonzero(keep)
 
 
-def largest_amplitude(items: Sequence[T], j: int, signals: Callable[[T], NDArray[np.float64]],
-                      *, within: float = 0.9) -> list[T]:
-    """The items whose input ``j`` (column of ``signals(item)``) reaches at least ``within`` of the largest peak.
+def external_loops(items: Sequence[T], j: int, signals: Callable[[T], tuple[NDArray[np.float64], NDArray[np.float64]]],
+                   *, within: float = 0.9) -> list[T]:
+    """The external loops among one-input experiments on input ``j`` (paper Sec. VI-B-2).
 
-    Used to pick the external loops of one-input experiments (paper Sec. VI-B-2).
+    ``signals(item)`` gives (t (N,) s, U (N, k) V).  Kept: the items whose
+    input j reaches at least ``within`` of the largest peak, and of those the
+    slow ones (a typical rate |dU_j/dt| at most twice the slowest's), since
+    a fast loop carries dynamics that the rate-independent model lacks.
     """
     if not items:
         return []
-    amp = [float(np.max(np.abs(signals(it)[:, j]))) for it in items]
+    amp, rate = [], []
+    for it in items:
+        t, U = signals(it)
+        u = U[:, j]
+        amp.append(float(np.max(np.abs(u))))
+        rate.append(float(np.median(np.abs(np.diff(u)) / np.diff(t))))
     top = max(amp)
-    return [it for it, a in zip(items, amp) if a >= within * top]
+    big = [q for q, a in enumerate(amp) if a >= within * top]
+    slow = min(rate[q] for q in big)
+    return [items[q] for q in big if rate[q] <= 2.0 * slow + 1e-12]

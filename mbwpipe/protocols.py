@@ -14,6 +14,7 @@ plus what identification needs beyond it:
   One-input-at-a-time data cannot separate D_ij from A_ij (i != j); moving
   every pair of inputs together resolves the split.
 
+The ``standard`` suite adds holds and fast triangles (:func:`standard_suite`).
 Every waveform starts at 0 V going up.
 """
 
@@ -44,20 +45,47 @@ def sine(t: FloatArray, *, amplitude: float, frequency_hz: float) -> FloatArray:
     return amplitude * np.sin(2 * np.pi * frequency_hz * np.asarray(t, dtype=np.float64))
 
 
+def plateaus(t: FloatArray, *, levels_v: Sequence[float], hold_s: float, ramp_v_per_s: float) -> FloatArray:
+    """Plateaus at ``levels_v`` (starting at the first), each held ``hold_s``, joined by ramps of ``ramp_v_per_s``."""
+    times, values = [0.0], [float(levels_v[0])]
+    for a, b in zip(levels_v[:-1], levels_v[1:]):
+        times += [times[-1] + hold_s, times[-1] + hold_s + abs(b - a) / ramp_v_per_s]
+        values += [float(a), float(b)]
+    times.append(times[-1] + hold_s)
+    values.append(float(levels_v[-1]))
+    return np.interp(np.asarray(t, dtype=np.float64), times, values)
+
+
+def plateau_duration(levels_v: Sequence[float], hold_s: float, ramp_v_per_s: float) -> float:
+    return len(levels_v) * hold_s + sum(abs(b - a) for a, b in zip(levels_v[:-1], levels_v[1:])) / ramp_v_per_s
+
+
 @dataclass(frozen=True)
 class Drive:
-    """The waveform on one input: ``shape`` is ``triangle`` or ``sine``."""
+    """The waveform on one input: ``shape`` is ``triangle``, ``sine`` or ``plateaus``.
+
+    For ``plateaus`` the levels are ``0, +amplitude, -amplitude, 0`` V, each
+    held ``hold_s``, with ramps of ``ramp_v_per_s`` between them.
+    """
 
     input_index: int
     shape: str
     amplitude_v: float
-    frequency_hz: float
+    frequency_hz: float = 0.0
+    hold_s: float = 0.0
+    ramp_v_per_s: float = 0.0
+
+    @property
+    def levels_v(self) -> tuple[float, ...]:
+        return (0.0, self.amplitude_v, -self.amplitude_v, 0.0)
 
     def __call__(self, t: FloatArray) -> FloatArray:
         if self.shape == "triangle":
             return triangle(t, amplitude=self.amplitude_v, frequency_hz=self.frequency_hz)
         if self.shape == "sine":
             return sine(t, amplitude=self.amplitude_v, frequency_hz=self.frequency_hz)
+        if self.shape == "plateaus":
+            return plateaus(t, levels_v=self.levels_v, hold_s=self.hold_s, ramp_v_per_s=self.ramp_v_per_s)
         raise InputError(f"unknown waveform shape {self.shape!r}")
 
 
@@ -85,9 +113,10 @@ class ExperimentSpec:
         return {
             "suite_version": SUITE_VERSION,
             "duration_s": self.duration_s,
+            "sample_rate_hz": self.sample_rate_hz,
             "drives": [
                 {"input": inputs[d.input_index], "shape": d.shape, "amplitude_v": d.amplitude_v,
-                 "frequency_hz": d.frequency_hz}
+                 "frequency_hz": d.frequency_hz, "hold_s": d.hold_s, "ramp_v_per_s": d.ramp_v_per_s}
                 for d in self.drives
             ],
         }
@@ -109,7 +138,31 @@ def paper_suite(inputs: Sequence[str], *, amplitude_v: float = 200.0) -> tuple[E
     return tuple(out)
 
 
-SUITES = {"paper": paper_suite}
+def standard_suite(inputs: Sequence[str], *, amplitude_v: float = 200.0) -> tuple[ExperimentSpec, ...]:
+    """The paper's protocol plus the probes a diagnosis needs (suite version 1).
+
+    Per input j, the others at 0 V: ``major_<j>`` and ``minor_<j>`` as in the
+    paper suite; ``hold_<j>``: ramps at 400 V/s between plateaus 0, +150,
+    -150, 0 V, each held 20 s, sampled at 1 kHz (creep, drift);
+    ``fast10_<j>`` and ``fast40_<j>``: triangles ±amplitude at 10 Hz for 10
+    periods and at 40 Hz for 20 periods (dynamics); then ``multi_u``.
+    """
+    base = paper_suite(inputs, amplitude_v=amplitude_v)
+    majors = [s for s in base if s.kind in ("major", "minor")]
+    extra: list[ExperimentSpec] = []
+    hold_v = 0.75 * amplitude_v
+    for j, name in enumerate(inputs):
+        d = Drive(j, "plateaus", hold_v, hold_s=20.0, ramp_v_per_s=400.0)
+        extra.append(ExperimentSpec(f"hold_{name}", "hold", plateau_duration(d.levels_v, 20.0, 400.0), (d,), 1000.0))
+    for f, periods in ((10.0, 10), (40.0, 20)):
+        for j, name in enumerate(inputs):
+            extra.append(ExperimentSpec(f"fast{int(f)}_{name}", "fast", periods / f,
+                                        (Drive(j, "triangle", amplitude_v, f),)))
+    multi = [s for s in base if s.kind == "multi"]
+    return tuple(majors + extra + multi)
+
+
+SUITES = {"paper": paper_suite, "standard": standard_suite}
 
 
 def get_suite(name: str, inputs: Sequence[str], *, amplitude_v: float = 200.0) -> tuple[ExperimentSpec, ...]:

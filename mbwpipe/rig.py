@@ -9,8 +9,13 @@ Each part is a separate stage acting on whole signals (time on axis 0):
    actuator rests at 0 V between experiments);
 3. effects: unmodelled physics (creep, dynamics, asymmetry, drift ...), each
    an :class:`Effect` configured by an ``[[effects]]`` table of the rig file
-   and registered in :data:`EFFECTS`; applied in file order;
-4. sensor: white noise of ``noise_rms_um`` and quantisation to ``quantum_um``.
+   and registered in :data:`EFFECTS`; applied in file order (an effect with
+   an ``apply_input`` hook, the amplifier's bandwidth, acts on the voltages
+   before the core);
+4. sensor: first-order bandwidth ``bandwidth_hz`` (0: none), white noise of
+   ``noise_rms_um`` and quantisation to ``quantum_um``.
+
+The recorded U is the command after clamping: what a lab logs.
 
 Randomness comes only from the ``numpy.random.Generator`` passed to
 :meth:`SimulatedRig.run`, so a seed fixes every sample.
@@ -26,7 +31,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputError
+from .effects import FACTORIES
 from .formats.rig import RigConfig
+from ._filters import first_order
 from .model import simulate
 
 FloatArray = NDArray[np.float64]
@@ -46,8 +53,9 @@ class Effect(Protocol):
 
 EffectFactory = Callable[[Mapping[str, Any], RigConfig], Effect]
 
-#: Registry of effect types by the ``type`` key of an ``[[effects]]`` table.
-EFFECTS: dict[str, EffectFactory] = {}
+#: Registry of effect types by the ``type`` key of an ``[[effects]]`` table
+#: (see :mod:`mbwpipe.effects` for what each does and its defaults).
+EFFECTS: dict[str, EffectFactory] = dict(FACTORIES)
 
 
 @dataclass(frozen=True)
@@ -66,6 +74,8 @@ class SimulatedRig:
         self.config = config
         effects: list[Effect] = []
         for table in config.effects:
+            if not table.get("enabled", True):
+                continue
             kind = str(table["type"])
             factory = EFFECTS.get(kind)
             if factory is None:
@@ -91,9 +101,17 @@ class SimulatedRig:
             raise InputError(f"rig {cfg.name}: commands must be (N, {cfg.params.n_inputs}) with N times")
         U_app = np.clip(U_cmd, -cfg.limit_v, cfg.limit_v)
         n_sat = int(np.count_nonzero(np.any(np.abs(U_cmd) > cfg.limit_v, axis=1)))
-        Y = simulate(cfg.params, U_app)
+        U_core = U_app
         for effect in self.effects:
-            Y = effect.apply(t_arr, U_app, Y, rng)
+            hook = getattr(effect, "apply_input", None)
+            if hook is not None:
+                U_core = hook(t_arr, U_core, rng)
+        Y = simulate(cfg.params, U_core)
+        for effect in self.effects:
+            Y = effect.apply(t_arr, U_core, Y, rng)
+        if cfg.sensor_bandwidth_hz > 0:
+            tau = 1.0 / (2 * np.pi * cfg.sensor_bandwidth_hz)
+            Y = np.column_stack([first_order(np.ascontiguousarray(Y[:, i]), t_arr, tau) for i in range(Y.shape[1])])
         if np.any(cfg.noise_rms_um > 0):
             Y = Y + rng.standard_normal(Y.shape) * cfg.noise_rms_um
         if cfg.quantum_um > 0:

@@ -1,9 +1,10 @@
 # The paper pipeline (Habineza et al. 2015) on a simulated rig, as make
 # targets with real file dependencies: re-running after a change redoes only
 # what is out of date.  Override RIG, SEED or OUT on the command line:
-#   make paper RIG=pt230_94_ideal OUT=recordings/ideal
+#   make paper RIG=pt230_94_ideal OUT=recordings/ideal SUITE=paper
 RIG  ?= pt230_94
 SEED ?= 2015
+SUITE ?= standard
 OUT  ?= recordings/paper
 MBW  := $(BIN)/mbwpipe
 
@@ -12,9 +13,10 @@ paper: $(OUT)/report.md
 	@sed -n '/^## Table I/,/^The last column/p' $(OUT)/report.md
 	@echo "paper pipeline done: report in $(OUT)/report.md, figures in $(OUT)/metrics.json"
 
-# Sec. VI-B-1: characterisation (major and minor loops, multi-input run)
+# Sec. VI-B-1: characterisation (major and minor loops, multi-input run; the
+# standard suite adds holds and fast triangles)
 $(OUT)/characterization.mcap: $(STAMP) $(SOURCES) $(wildcard $(RIG))
-	$(MBW) characterize --rig $(RIG) --seed $(SEED) -o $@
+	$(MBW) characterize --rig $(RIG) --seed $(SEED) --suite $(SUITE) -o $@
 
 # Sec. IV / VI-B-2: identification of D, A, B, Gamma
 $(OUT)/params.json: $(OUT)/characterization.mcap

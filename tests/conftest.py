@@ -47,7 +47,7 @@ def ideal_rig():
 
 @pytest.fixture(scope="session")
 def noisy_rig():
-    return load_rig("pt230_94")
+    return load_rig("pt230_94_noise")
 
 
 @pytest.fixture(scope="session")

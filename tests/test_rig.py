@@ -14,7 +14,7 @@ PAPER_D = [[0.1663, 0.0054, -0.0345], [-0.0048, 0.1803, -0.0259], [0.0164, -0.03
 
 
 def test_builtin_rigs_hold_the_paper_model():
-    assert {"pt230_94", "pt230_94_ideal"} <= set(builtin_rigs())
+    assert {"pt230_94", "pt230_94_noise", "pt230_94_ideal"} <= set(builtin_rigs())
     rig = load_rig()
     assert rig.name == "pt230.94" and rig.inputs == ("x", "y", "z")
     np.testing.assert_array_equal(rig.params.D, PAPER_D)

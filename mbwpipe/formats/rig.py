@@ -17,6 +17,7 @@ Format ``mbwpipe.rig`` version 1::
     [sensor]
     noise_rms_um = 0.02         # white noise, or one value per output
     quantum_um = 0.0            # quantisation step (0: none)
+    bandwidth_hz = 15000.0      # first-order sensor bandwidth (0: none)
 
     [model]                     # multivariable Bouc-Wen core, n x k each
     D = [[...]]                 # µm/V
@@ -71,6 +72,7 @@ class RigConfig:
     noise_rms_um: FloatArray
     quantum_um: float
     effects: tuple[dict[str, Any], ...] = ()
+    sensor_bandwidth_hz: float = 0.0
     text: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -118,6 +120,9 @@ def parse_rig(text: str, *, origin: str = "<rig>") -> RigConfig:
         noise = _per_channel(sensor.get("noise_rms_um", 0.0), n, "sensor.noise_rms_um")
         if np.any(noise < 0):
             raise InputError("sensor.noise_rms_um must be >= 0")
+        bandwidth = float(sensor.get("bandwidth_hz", 0.0))
+        if not np.isfinite(bandwidth) or bandwidth < 0:
+            raise InputError("sensor.bandwidth_hz must be >= 0")
         quantum = float(sensor.get("quantum_um", 0.0))
         if not np.isfinite(quantum) or quantum < 0:
             raise InputError("sensor.quantum_um must be >= 0")
@@ -146,6 +151,7 @@ def parse_rig(text: str, *, origin: str = "<rig>") -> RigConfig:
         noise_rms_um=noise,
         quantum_um=quantum,
         effects=tuple(effects),
+        sensor_bandwidth_hz=bandwidth,
         text=text,
         extra={key: v for key, v in doc.items() if key not in known},
     )

@@ -1,0 +1,161 @@
+"""The realistic rig: each unmodelled effect alone leaves its signature; all off is the ideal rig."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from mbwpipe.characterize import characterize
+from mbwpipe.compensate import CompensateOptions, run_log
+from mbwpipe.errors import FormatError, InputError
+from mbwpipe.evaluate import evaluate
+from mbwpipe.formats.rig import load_rig, parse_rig
+from mbwpipe.identify import identify
+from mbwpipe.protocols import get_suite
+from mbwpipe.references import builtin
+from mbwpipe.rig import SimulatedRig
+
+IDEAL = load_rig("pt230_94_ideal").text
+
+
+def with_effects(*tables: str) -> str:
+    return IDEAL + "\n" + "\n".join(tables)
+
+
+def run_suite(text: str, names: tuple[str, ...]):
+    rig = parse_rig(text)
+    return {e.name: e for e in characterize(rig, suite="standard").experiments if e.name in names}
+
+
+def test_all_effects_off_is_the_ideal_rig_bit_for_bit():
+    text = load_rig("pt230_94").text
+    text = re.sub(r'(type = "\w+")', r"\1\nenabled = false", text)
+    text = text.replace("noise_rms_um = 0.02", "noise_rms_um = 0.0").replace("quantum_um = 0.0076", "quantum_um = 0.0")
+    text = text.replace("bandwidth_hz = 15000.0", "bandwidth_hz = 0.0")
+    real = characterize(parse_rig(text), suite="standard")
+    ideal = characterize(load_rig("pt230_94_ideal"), suite="standard")
+    for a, b in zip(real.experiments, ideal.experiments):
+        np.testing.assert_array_equal(a.Y, b.Y)
+
+
+def test_creep_moves_the_output_during_holds():
+    gamma = 0.02
+    e = run_suite(with_effects(f'[[effects]]\ntype = "creep"\naxes = ["x"]\ngain_per_decade = {gamma}'),
+                  ("hold_x",))["hold_x"]
+    ideal = run_suite(IDEAL, ("hold_x",))["hold_x"]
+    t, u, y = e.t, e.U[:, 0], e.Y[:, 0]
+    # the +150 V plateau: from 0.1 s after the ramp ends to its end (20 s later)
+    top = np.flatnonzero(u == u.max())
+    t0, t1 = t[top[0]], t[top[-1]]
+    i0, i1 = np.searchsorted(t, t0 + 0.1), top[-1]
+    grow = (y[i1] - y[i0]) - (ideal.Y[i1, 0] - ideal.Y[i0, 0])
+    drive = 0.1663 * 150.0  # (D U)_x on the plateau
+    per_decade = grow / drive / np.log10((t1 - t0) / 0.1)
+    assert per_decade == pytest.approx(gamma, rel=0.25)
+    # signed by the last step: on the -150 V plateau the output creeps downwards
+    bottom = np.flatnonzero(u == u.min())
+    assert y[bottom[-1]] < y[bottom[0] + 100]
+    # without creep the rate-independent core does not move during a hold
+    assert abs(ideal.Y[i1, 0] - ideal.Y[i0, 0]) < 1e-9
+
+
+def test_mode_rings_at_its_frequency_after_a_fast_apex():
+    f0 = 1000.0
+    text = with_effects(f'[[effects]]\ntype = "dynamics"\naxes = ["x"]\nmode_hz = {f0}\ndamping = 0.02\n'
+                        'amplifier_hz = 0.0')
+    e = run_suite(text, ("fast40_x",))["fast40_x"]
+    ideal = run_suite(IDEAL, ("fast40_x",))["fast40_x"]
+    r = e.Y[:, 0] - ideal.Y[:, 0]
+    # third apex of the 40 Hz triangle at t = 2.25 periods; look at the following 10 ms
+    i0 = int(round(2.25 / 40 * 1e4))
+    seg = r[i0 + 5:i0 + 105]
+    seg = seg - np.polyval(np.polyfit(np.arange(seg.size), seg, 1), np.arange(seg.size))
+    crossings = np.count_nonzero(np.diff(np.sign(seg)) != 0)
+    freq = crossings / 2 / (seg.size / 1e4)
+    assert freq == pytest.approx(f0, rel=0.1)
+    assert np.max(np.abs(seg)) > 0.01  # visible ringing, µm
+    # and a lag that grows with rate: larger at 40 Hz than at 10 Hz
+    e10 = run_suite(text, ("fast10_x",))["fast10_x"]
+    i10 = run_suite(IDEAL, ("fast10_x",))["fast10_x"]
+    assert np.sqrt(np.mean(r**2)) > 2 * np.sqrt(np.mean((e10.Y[:, 0] - i10.Y[:, 0]) ** 2))
+
+
+def even_part(u, y):
+    """max |(y_asc(u) + y_desc(-u)) / 2| over the last (steady) period of a 0.4 Hz, 10 kHz loop."""
+    uu, yy = u[-25001:], y[-25001:]
+    du = np.diff(uu)
+    asc, desc = du > 0, du < 0
+    grid = np.linspace(-150, 150, 61)
+    ya = np.interp(grid, uu[1:][asc][np.argsort(uu[1:][asc])], yy[1:][asc][np.argsort(uu[1:][asc])])
+    yd = np.interp(-grid, uu[1:][desc][np.argsort(uu[1:][desc])], yy[1:][desc][np.argsort(uu[1:][desc])])
+    return float(np.max(np.abs(ya + yd) / 2))
+
+
+def test_asymmetry_makes_the_even_part_non_zero():
+    text = with_effects('[[effects]]\ntype = "asymmetry"\naxes = ["x"]\neven_fraction = 0.06')
+    e = run_suite(text, ("major_x",))["major_x"]
+    ideal = run_suite(IDEAL, ("major_x",))["major_x"]
+    assert even_part(ideal.U[:, 0], ideal.Y[:, 0]) < 1e-3  # odd-symmetric up to the loop's settling
+    s = (0.1663 + 0.0054 + 0.0345) * 200
+    expect = 0.06 * s * (0.1663 * 150 / s) ** 2
+    assert even_part(e.U[:, 0], e.Y[:, 0]) == pytest.approx(expect, rel=0.05)
+
+
+def test_drift_moves_the_output_at_zero_input():
+    text = with_effects('[[effects]]\ntype = "drift"\nrate_um_per_s = 0.003\nsettle_um = 0.05\n'
+                        'walk_um_per_sqrt_s = 0.0')
+    e = run_suite(text, ("hold_y",))["hold_y"]
+    at_rest = e.t <= 20.0  # the first plateau at 0 V
+    assert np.all(e.U[at_rest] == 0.0)
+    moved = np.abs(e.Y[at_rest][-1] - e.Y[0])
+    expect = 0.003 * 20 + 0.05 * (1 - np.exp(-20 / 30))
+    np.testing.assert_allclose(moved, expect, rtol=1e-6)
+
+
+def test_play_widens_the_loop():
+    text = with_effects('[[effects]]\ntype = "play"\naxes = ["x"]\nhalf_width_um = 0.5')
+    e = run_suite(text, ("major_x",))["major_x"]
+    ideal = run_suite(IDEAL, ("major_x",))["major_x"]
+    assert np.max(np.abs(e.Y[:, 0] - ideal.Y[:, 0])) == pytest.approx(0.5, abs=1e-9)
+
+
+@pytest.mark.parametrize("table, message", [
+    ('type = "creep"\nspeed = 3', "unknown keys"),
+    ('type = "creep"\naxes = ["q"]', "unknown axes"),
+    ('type = "dynamics"\nmode_hz = 6000.0', "Nyquist"),
+    ('type = "asymmetry"\neven_fraction = [0.1, 0.2]', "one per axis"),
+    ('type = "telepathy"', "unknown effect type"),
+])
+def test_bad_effect_tables(table, message):
+    with pytest.raises((InputError, FormatError), match=message):
+        SimulatedRig(parse_rig(with_effects("[[effects]]\n" + table)))
+
+
+def test_standard_suite_definition():
+    specs = {s.name: s for s in get_suite("standard", ("x", "y", "z"))}
+    assert list(specs)[:6] == ["major_x", "major_y", "major_z", "minor_x", "minor_y", "minor_z"]
+    assert {"hold_z", "fast10_y", "fast40_x", "multi_u"} <= set(specs)
+    t, U = specs["hold_x"].command(3, 1e4)
+    assert specs["hold_x"].sample_rate_hz == 1000.0 and t[1] == pytest.approx(1e-3)
+    levels = sorted(set(np.round(U[:, 0], 9)) & {0.0, 150.0, -150.0})
+    assert levels == [-150.0, 0.0, 150.0]
+    assert np.max(np.abs(np.diff(U[:, 0]))) == pytest.approx(0.4)  # 400 V/s at 1 kHz
+    assert np.count_nonzero(U[:, 0] == 150.0) >= 20_000
+    t, U = specs["fast40_y"].command(3, 1e4)
+    assert t[-1] == pytest.approx(0.5) and U[:, 1].max() == pytest.approx(200.0, rel=0.01)  # apexes between samples
+    assert U[1, 1] > 0  # starts at 0 V going up
+
+
+def test_classical_pipeline_on_the_realistic_rig_lands_near_the_paper():
+    rig = load_rig("pt230_94")
+    rec = characterize(rig, suite="standard")
+    res = identify(rec)
+    run = run_log(res.params, builtin("triangles", res.params), rig, CompensateOptions(), baseline=None)
+    after = evaluate([("char", rec), ("run", run)])["after"]["bouc-wen"]
+    hyst = [v["ratio_pct"] for v in after["hysteresis"].values()]
+    coup = [v["ratio_pct"] for v in after["coupling"].values()]
+    # the paper's "after" column: 0-2.5 % residual hysteresis, couplings 0-8.3 %
+    assert 0.3 < max(hyst) < 5.0
+    assert 1.0 < max(coup) < 15.0
