@@ -195,20 +195,37 @@ def _step(n: int, k: int, m: int, ind: str) -> list[str]:
         L.append(f"{ind4}        sc = tc")
         L.append(f"{ind4}        jc = {j}")
     # the crossing fraction: linear guess, then Newton on h_jc(part) = 0
-    # (dh/ds = a - M h is known exactly inside the orthant)
+    # (dh/ds = a - M h is known exactly inside the orthant); if another state
+    # turns out to cross before it, that one is refined instead
     L.append(f"{ind4}part = rem * sc")
-    L.append(f"{ind4}for nw in range(4):")
+    L.append(f"{ind4}for att in range({m + 1}):")
     ind5 = ind4 + "    "
-    L.extend(_block(n, m, "part", "sg", "h", "x", ind5))
+    L.append(f"{ind5}for nw in range(4):")
+    ind6 = ind5 + "    "
+    L.extend(_block(n, m, "part", "sg", "h", "x", ind6))
     for j in range(m):
-        L.append(f"{ind5}if jc == {j}:")
+        L.append(f"{ind6}if jc == {j}:")
         terms = " - ".join(f"(B{j}_{l} * abs(du{l}) + G{j}_{l} * sg{l} * du{l}) * x{l}" for l in range(m))
-        L.append(f"{ind5}    slope = a{j} - {terms}")
-        L.append(f"{ind5}    val = x{j}")
-    L.append(f"{ind5}if slope == 0.0:")
+        L.append(f"{ind6}    slope = a{j} - {terms}")
+        L.append(f"{ind6}    val = x{j}")
+    L.append(f"{ind6}if slope == 0.0:")
+    L.append(f"{ind6}    break")
+    L.append(f"{ind6}part = min(max(part - val / slope, 0.0), rem)")
+    L.extend(_block(n, m, "part", "sg", "h", "x", ind5))
+    L.append(f"{ind5}earlier = False")
+    L.append(f"{ind5}part2 = part")
+    L.append(f"{ind5}jc2 = jc")
+    for j in range(m):
+        L.append(f"{ind5}if jc != {j} and sg{j} * x{j} < 0.0:")
+        L.append(f"{ind5}    tc = part * h{j} / (h{j} - x{j})")
+        L.append(f"{ind5}    if tc < part2:")
+        L.append(f"{ind5}        part2 = tc")
+        L.append(f"{ind5}        jc2 = {j}")
+        L.append(f"{ind5}    earlier = True")
+    L.append(f"{ind5}if not earlier:")
     L.append(f"{ind5}    break")
-    L.append(f"{ind5}part = min(max(part - val / slope, 0.0), rem)")
-    L.extend(_block(n, m, "part", "sg", "h", "x", ind4))
+    L.append(f"{ind5}part = part2")
+    L.append(f"{ind5}jc = jc2")
     for i in range(n):
         L.append(f"{ind4}h{i} = x{i}")
     for j in range(m):

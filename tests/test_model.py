@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
@@ -74,7 +74,8 @@ def test_rate_independence_two_speeds(ideal_rig):
     np.testing.assert_allclose(Ys[::10], Yf, atol=1e-10)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
+@example(vertices=[0.5, -2.0], slow=2, fast=1)  # two states crossing zero in one step (a fixed bug)
 @given(
     vertices=st.lists(st.floats(-220, 220), min_size=2, max_size=8),
     slow=st.integers(2, 40),
