@@ -11,7 +11,7 @@ SOURCES := $(shell find mbwpipe -name '*.py' -o -name '*.toml')
 .DEFAULT_GOAL := all
 .PHONY: all install test bench check clean clean-recordings
 
-all: paper
+all: paper blind
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -33,7 +33,7 @@ check: $(STAMP)
 	$(BIN)/mypy mbwpipe --ignore-missing-imports
 
 clean-recordings:
-	rm -rf recordings/paper
+	rm -rf recordings/paper recordings/blind
 
 clean: clean-recordings
 	rm -rf $(VENV) .cache *.egg-info

@@ -379,3 +379,85 @@ def scenario(
         write_recording(output, rec)
         fh.write(to_json(sc.truth()).encode())
     typer.echo(f"{output}: scenario {seed}, {len(rec.experiments)} experiments (truth sealed in {truth})")
+
+
+@app.command()
+@_guard("diagnose")
+def diagnose(
+    recording: Annotated[Path, typer.Argument(help="Recording (.mcap), simulated or ingested.")],
+    params_file: Annotated[Path, typer.Option("--params", help="The identified classical model (.json).")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Diagnosis to write (.json, mbwpipe.gap).")],
+    report: Annotated[Path | None, typer.Option("--report", help="Markdown report to write.")] = None,
+    augmented: Annotated[
+        Path | None, typer.Option("--augmented", help="Augmented parameter file to write (.json).")
+    ] = None,
+    quiet: Quiet = False,
+) -> None:
+    """Where the model misses the data, which unmodelled effect causes it, how far it shrinks once added."""
+    from ._io import atomic_output, sha256_file, to_json
+    from .diagnose import diagnose as run
+    from .diagnose import report_markdown
+    from .formats.params import ParamsFile, params_to_json, read_params_file
+    from .formats.recording import read_recording
+
+    outs = [p for p in (output, report, augmented) if p is not None]
+    if len({p.resolve() for p in outs}) != len(outs):
+        raise InputError("--output, --report and --augmented must be different files")
+    for o in outs:
+        _distinct_output(o, recording, params_file)
+    rec = read_recording(recording)
+    doc = read_params_file(params_file)
+    res = run(rec, doc.params, progress=_say(quiet))
+    res.report["provenance"] = {"recording": recording.name, "recording_sha256": sha256_file(recording),
+                                "params": params_file.name, "params_sha256": sha256_file(params_file)}
+    texts = [(output, to_json(res.report).encode())]
+    if report is not None:
+        texts.append((report, report_markdown(res.report).encode()))
+    if augmented is not None:
+        aug = ParamsFile(res.params, fit={}, identifiability={},
+                         provenance={"stage": "diagnose", "mbwpipe_version": __version__,
+                                     "classical": params_file.name, "recording": recording.name},
+                         effects=tuple(e for e in res.effects if e["type"] != "drift"))
+        texts.append((augmented, params_to_json(aug).encode()))
+    import contextlib
+
+    with contextlib.ExitStack() as stack:
+        handles = [(stack.enter_context(atomic_output(p)), data) for p, data in texts]
+        for fh, data in handles:
+            fh.write(data)
+    v = res.report["verdict"]
+    o = res.report["heldout"]["overall"]
+    axes = f" on {', '.join(v['axes'])}" if v["axes"] else ""
+    typer.echo(f"{output}: verdict {v['effect']}{axes}; held-out RMS {o['rms_before_um']:.4f} -> "
+               f"{o['rms_after_um']:.4f} µm (shrinkage {100 * o['shrinkage']:.0f} %)")
+
+
+@app.command()
+@_guard("blind")
+def blind(
+    trials: Annotated[int, typer.Option("--trials", help="Number of scenarios.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Scores and trials to write (.json).")],
+    report: Annotated[Path | None, typer.Option("--report", help="Markdown report to write.")] = None,
+    start: Annotated[int, typer.Option("--start", help="First scenario seed.")] = 0,
+    jobs: Annotated[int, typer.Option("--jobs", help="Parallel processes (0: all cores).")] = 0,
+    quiet: Quiet = False,
+) -> None:
+    """Check the diagnosis blind: scenarios with withheld effects, scored against their sealed truth."""
+    from ._io import atomic_output, to_json
+    from .blind import blind as run
+    from .blind import report_markdown
+
+    if trials < 1 or jobs < 0:
+        raise InputError("--trials must be >= 1 and --jobs >= 0")
+    res = run(trials, start=start, jobs=jobs, progress=_say(quiet))
+    with atomic_output(output) as fh:
+        if report is not None:
+            with atomic_output(report) as fr:
+                fr.write(report_markdown(res).encode())
+        fh.write(to_json(res).encode())
+    s = res["score"]
+    med = s["heldout_shrinkage"]["median"]
+    fa = s["false_alarms_on_none"]
+    typer.echo(f"{output}: {s['trials']} trials, {100 * s['accuracy']:.0f} % right, false alarms on none "
+               f"{'-' if fa is None else f'{100 * fa:.0f} %'}, median held-out shrinkage "
+               f"{'-' if med is None else f'{100 * med:.0f} %'}")

@@ -402,8 +402,10 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
             "structured_excess": STRUCTURED, "start_up": "samples before the first turning point are left out",
         },
     }
+    report["verdict"]["axes"] = [rec.outputs[i] for i in report["verdict"]["axes"]]
     aug_params, effects = _augmented(design, units, params, rec, choice["chosen"])
-    report["augmented"] = {"effects": list(effects)}
+    report["augmented"] = {"effects": list(effects),
+                           "note": "the classical parameters re-adjusted together with the chosen effects"}
     return Diagnosis(report=report, params=aug_params, effects=tuple(effects))
 
 
@@ -722,3 +724,44 @@ def _augmented(design: _Design, units: Sequence[tuple[int, NDArray[np.bool_]]], 
                             "damping": [modes[i][1] for i in axes], "amplifier_hz": 0.0,
                             "fitted_gain": vals})
     return new, effects
+
+
+def report_markdown(report: dict[str, Any]) -> str:
+    """A Markdown account of a diagnosis for a person."""
+    v = report["verdict"]
+    h = report["heldout"]
+    L = ["# mbwpipe diagnosis: the sim-to-real gap", "",
+         f"**Verdict: `{v['effect']}`**" + (f" on {', '.join(v['axes'])}" if v["axes"] else "")
+         + (f" (with {', '.join(v['effects'][1:])})" if len(v["effects"]) > 1 else ""), "",
+         f"Classical model, leave-one-record-out: residual power {v['classical_cv_power_over_noise']:.2f} x the "
+         f"noise floor; remaining excess after the chosen effects {v['remaining_excess_power_over_noise']:.2f}.", ""]
+    if v.get("structured_remainder"):
+        L += ["A structured residual remains beyond the chosen effects.", ""]
+    L += ["## Which: candidate effects", "", "| candidate | status | explained fraction of the excess |",
+          "|---|---|---:|"]
+    for c, info in report["candidates"].items():
+        frac = info.get("explained_fraction")
+        L.append(f"| {c} | {info['status']} | {'' if frac is None else f'{frac:.2f}'} |")
+    L += ["", "## How far: held-out gap", "", h["note"] + ".", ""]
+    if "split" in h:
+        L += [h["split"] + ".", ""]
+    L += ["| axis | RMS before (µm) | RMS after (µm) | before (% of range) | after (% of range) | shrinkage |",
+          "|---|---:|---:|---:|---:|---:|"]
+    for ax in report["outputs"]:
+        L.append(f"| {ax} | {h['rms_before_um'][ax]:.4f} | {h['rms_after_um'][ax]:.4f} | "
+                 f"{h['rms_before_pct'][ax]:.3f} | {h['rms_after_pct'][ax]:.3f} | {100 * h['shrinkage'][ax]:.0f} % |")
+    o = h["overall"]
+    L.append(f"| all | {o['rms_before_um']:.4f} | {o['rms_after_um']:.4f} | | | {100 * o['shrinkage']:.0f} % |")
+    L += ["", f"Held out: {', '.join(h['records'])}.", "", "## Where: residual of the classical model", "",
+          "RMS per transfer and segment class, in µm (and in noise floors).", ""]
+    for key, cells in report["where"]["segments"].items():
+        row = ", ".join(f"{cls} {c['rms_um']:.3f} ({c['rms_over_noise']:.1f})" for cls, c in cells.items())
+        L.append(f"- **{key}**: {row}")
+    nf = report["where"]["noise_floor_um"]
+    L += ["", "Noise floor: " + ", ".join(f"{k} {1000 * x:.1f} nm" for k, x in nf.items()) + ".", ""]
+    if report["augmented"]["effects"]:
+        L += ["## Augmented model", "", "```json"]
+        import json
+
+        L += [json.dumps(report["augmented"]["effects"], indent=1), "```", ""]
+    return "\n".join(L)

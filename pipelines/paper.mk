@@ -9,9 +9,10 @@ OUT  ?= recordings/paper
 MBW  := $(BIN)/mbwpipe
 
 .PHONY: paper
-paper: $(OUT)/report.md
+paper: $(OUT)/report.md $(OUT)/gap.json
 	@sed -n '/^## Table I/,/^The last column/p' $(OUT)/report.md
-	@echo "paper pipeline done: report in $(OUT)/report.md, figures in $(OUT)/metrics.json"
+	@sed -n '3p' $(OUT)/gap.md
+	@echo "paper pipeline done: report in $(OUT)/report.md, figures in $(OUT)/metrics.json, gap in $(OUT)/gap.md"
 
 # Sec. VI-B-1: characterisation (major and minor loops, multi-input run; the
 # standard suite adds holds and fast triangles)
@@ -32,3 +33,20 @@ $(OUT)/metrics.json: $(OUT)/characterization.mcap $(OUT)/run.mcap
 	$(MBW) evaluate $^ -o $@ --report $(OUT)/report.md
 
 $(OUT)/report.md: $(OUT)/metrics.json
+
+# Beyond the paper: where the classical model misses the rig, which effect
+# causes it, how far the gap shrinks once it is added (held-out)
+$(OUT)/gap.json: $(OUT)/characterization.mcap $(OUT)/params.json
+	$(MBW) diagnose $< --params $(OUT)/params.json -o $@ --report $(OUT)/gap.md --augmented $(OUT)/augmented.json
+
+$(OUT)/gap.md $(OUT)/augmented.json: $(OUT)/gap.json
+
+# The blind check of the diagnosis: scenarios with withheld effects
+BLIND_TRIALS ?= 30
+BLIND_OUT ?= recordings/blind
+.PHONY: blind
+blind: $(BLIND_OUT)/blind.json
+	@sed -n '3,7p' $(BLIND_OUT)/blind.md
+
+$(BLIND_OUT)/blind.json: $(STAMP) $(SOURCES)
+	$(MBW) blind --trials $(BLIND_TRIALS) -o $@ --report $(BLIND_OUT)/blind.md

@@ -9,8 +9,9 @@ Format ``mbwpipe.params`` version 1::
       "D": [[...]], "A": [[...]], "B": [[...]], "Gamma": [[...]],   # n x k
       "fit": {...},              # quality per transfer and experiment
       "identifiability": {...},  # what the data determined, conventions used
-      "provenance": {...}        # input hash, experiments used, options
-    }
+      "provenance": {...},       # input hash, experiments used, options
+      "effects": [...]           # optional (augmented models from diagnose):
+    }                            # [[effects]] tables of mbwpipe.effects
 
 Readers accept versions up to ``FORMAT_VERSION`` and ignore unknown keys.
 """
@@ -41,6 +42,7 @@ class ParamsFile:
     fit: dict[str, Any] = field(default_factory=dict)
     identifiability: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
+    effects: tuple[dict[str, Any], ...] = ()  # augmented model: mbwpipe.effects tables (diagnose)
 
 
 def params_to_json(doc: ParamsFile) -> str:
@@ -60,6 +62,8 @@ def params_to_json(doc: ParamsFile) -> str:
         "identifiability": doc.identifiability,
         "provenance": doc.provenance,
     }
+    if doc.effects:
+        body["effects"] = list(doc.effects)
     try:
         return to_json(body)
     except ValueError as exc:
@@ -96,6 +100,7 @@ def read_params_file(path: str | os.PathLike[str]) -> ParamsFile:
         fit=body.get("fit", {}),
         identifiability=body.get("identifiability", {}),
         provenance=body.get("provenance", {}),
+        effects=tuple(body.get("effects", ())),
     )
 
 

@@ -1,0 +1,141 @@
+"""blind: the diagnosis checked on scenarios whose effect is withheld.
+
+Each trial draws a scenario (:mod:`mbwpipe.scenario`), records the standard
+suite with the effect withheld, identifies the classical model and
+diagnoses; only then is the sealed truth read, by the scorer.  Right
+verdicts: the effect's name for a library effect, ``none`` for no effect,
+``unexplained`` for the open-set effect (``play``).  Trials run in parallel
+processes on the available cores.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+
+FORMAT_NAME = "mbwpipe.blind"
+FORMAT_VERSION = 1
+
+
+def expected_verdict(effect: str) -> str:
+    from .scenario import OPEN_SET
+
+    return "unexplained" if effect in OPEN_SET else effect
+
+
+def run_trial(seed: int, suite: str = "standard") -> dict[str, Any]:
+    """One blind trial: the diagnoser sees only the recording; the truth is compared afterwards."""
+    from .diagnose import diagnose
+    from .identify import identify
+    from .scenario import draw, record
+
+    t0 = time.perf_counter()
+    sc = draw(seed)
+    rec = record(sc, suite=suite)
+    # --- the diagnosing side: recording only ---
+    params = identify(rec).params
+    report = diagnose(rec, params).report
+    # --- the scoring side ---
+    truth = sc.truth()
+    verdict = report["verdict"]
+    axes = truth["axes"]
+    shrink = [report["heldout"]["shrinkage"][a] for a in axes] if axes else []
+    return {
+        "seed": seed,
+        "truth": {"effect": truth["effect"], "axes": axes, "magnitude": truth["magnitude"]},
+        "verdict": {"effect": verdict["effect"], "effects": verdict["effects"], "axes": verdict["axes"]},
+        "right": verdict["effect"] == expected_verdict(truth["effect"]),
+        "heldout_shrinkage_truth_axes": float(np.mean(shrink)) if shrink else None,
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Confusion matrix, accuracy, false alarms on none, shrinkage, smallest effects detected."""
+    from .diagnose import VERDICTS
+    from .scenario import CHOICES
+
+    confusion = {t: {v: 0 for v in VERDICTS} for t in CHOICES}
+    for tr in trials:
+        confusion[tr["truth"]["effect"]][tr["verdict"]["effect"]] += 1
+    n = len(trials)
+    right = sum(tr["right"] for tr in trials)
+    nones = [tr for tr in trials if tr["truth"]["effect"] == "none"]
+    alarms = sum(tr["verdict"]["effect"] != "none" for tr in nones)
+    real = [tr["heldout_shrinkage_truth_axes"] for tr in trials
+            if tr["truth"]["effect"] not in ("none", "play") and tr["heldout_shrinkage_truth_axes"] is not None]
+    smallest: dict[str, Any] = {}
+    for tr in trials:
+        eff = tr["truth"]["effect"]
+        if tr["right"] and tr["truth"]["magnitude"]:
+            (key, val), = tr["truth"]["magnitude"].items()
+            if eff not in smallest or val < smallest[eff]["value"]:
+                smallest[eff] = {"key": key, "value": val, "seed": tr["seed"]}
+    per_effect = {t: {"trials": sum(row.values()), "right": row[expected_verdict(t)]} for t, row in confusion.items()}
+    return {
+        "trials": n,
+        "accuracy": right / n if n else None,
+        "false_alarms_on_none": alarms / len(nones) if nones else None,
+        "n_none": len(nones),
+        "per_effect": per_effect,
+        "confusion": confusion,
+        "heldout_shrinkage": {
+            "median": float(np.median(real)) if real else None,
+            "quartiles": [float(np.percentile(real, 25)), float(np.percentile(real, 75))] if real else None,
+            "values": [float(x) for x in real],
+        },
+        "smallest_detected": smallest,
+    }
+
+
+def blind(trials: int, *, start: int = 0, jobs: int = 0, suite: str = "standard",
+          progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run ``trials`` blind trials with seeds start, start+1, ... on ``jobs`` processes (0: all cores)."""
+    seeds = list(range(start, start + trials))
+    workers = jobs or os.cpu_count() or 1
+    results: list[dict[str, Any]] = []
+    if workers == 1 or trials == 1:
+        for s in seeds:
+            results.append(run_trial(s, suite))
+            if progress:
+                progress(f"trial {s}: {results[-1]['truth']['effect']} -> {results[-1]['verdict']['effect']}")
+    else:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            for res in pool.map(run_trial, seeds, [suite] * len(seeds)):
+                results.append(res)
+                if progress:
+                    progress(f"trial {res['seed']}: {res['truth']['effect']} -> {res['verdict']['effect']}")
+    return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "mbwpipe_version": __version__,
+            "suite": suite, "seeds": [start, start + trials - 1], "score": score(results), "trials": results}
+
+
+def report_markdown(result: dict[str, Any]) -> str:
+    s = result["score"]
+    L = ["# mbwpipe blind check of the diagnosis", "",
+         f"{s['trials']} scenarios (seeds {result['seeds'][0]}-{result['seeds'][1]}), suite `{result['suite']}`.", "",
+         f"- verdicts right: {100 * s['accuracy']:.0f} %",
+         "- false alarms on `none`: " + ("no none trial" if s["false_alarms_on_none"] is None else
+                                          f"{100 * s['false_alarms_on_none']:.0f} % of {s['n_none']}")]
+    hs = s["heldout_shrinkage"]
+    if hs["median"] is not None:
+        L.append(f"- held-out shrinkage when the effect is real: median {100 * hs['median']:.0f} %, quartiles "
+                 f"{100 * hs['quartiles'][0]:.0f}-{100 * hs['quartiles'][1]:.0f} %")
+    L += ["", "## Confusion matrix (rows: truth, columns: verdict)", ""]
+    cols = list(next(iter(s["confusion"].values())).keys())
+    L.append("| truth | " + " | ".join(cols) + " |")
+    L.append("|---|" + "---:|" * len(cols))
+    for t, row in s["confusion"].items():
+        L.append(f"| {t} | " + " | ".join(str(row[c]) for c in cols) + " |")
+    L += ["", "## Smallest effect detected", ""]
+    for eff, v in s["smallest_detected"].items():
+        L.append(f"- {eff}: {v['key']} = {v['value']:.4g} (seed {v['seed']})")
+    return "\n".join(L) + "\n"

@@ -1,0 +1,148 @@
+"""diagnose: verdicts on scenarios with known effects, output contract, held-out figures, augmented model."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from mbwpipe import BoucWenParams, simulate
+from mbwpipe.augmented import simulate_augmented
+from mbwpipe.blind import expected_verdict, run_trial, score
+from mbwpipe.characterize import characterize
+from mbwpipe.cli import app
+from mbwpipe.diagnose import VERDICTS, diagnose
+from mbwpipe.errors import InputError
+from mbwpipe.formats.params import read_params_file
+from mbwpipe.formats.rig import load_rig, parse_rig
+from mbwpipe.identify import identify
+from mbwpipe.ingest import ingest
+from mbwpipe.scenario import draw, record
+
+
+def diagnosed(seed):
+    sc = draw(seed)
+    rec = record(sc)
+    params = identify(rec).params
+    return sc, rec, params, diagnose(rec, params)
+
+
+@pytest.mark.parametrize("seed", [1, 4, 6, 0, 2, 11])  # none, creep, dynamics, asymmetry, drift, play
+def test_verdicts_on_scenarios(seed):
+    sc, _, _, d = diagnosed(seed)
+    v = d.report["verdict"]
+    assert v["effect"] == expected_verdict(sc.effect), (sc.effect, sc.axes, v)
+    if sc.effect in ("creep", "dynamics", "asymmetry", "drift"):
+        assert set(v["axes"]) <= {"x", "y", "z"} and set(sc.axes) & set(v["axes"])
+        shrink = np.mean([d.report["heldout"]["shrinkage"][a] for a in sc.axes])
+        assert shrink > 0.2
+    if sc.effect == "none":
+        assert d.effects == ()
+
+
+def test_output_contract():
+    _, rec, _, d = diagnosed(4)
+    r = json.loads(json.dumps(d.report))  # JSON-serialisable
+    assert r["format"] == "mbwpipe.gap" and r["version"] == 1
+    assert r["verdict"]["effect"] in VERDICTS and isinstance(r["verdict"]["axes"], list)
+    h = r["heldout"]
+    assert set(h["rms_before_um"]) == set(rec.outputs) == set(h["rms_after_um"])
+    assert h["records"] and h["overall"]["rms_before_um"] > h["overall"]["rms_after_um"]
+    seg = r["where"]["segments"]
+    assert any("hold" in cells for cells in seg.values())
+    assert {"rising", "falling", "post-reversal"} <= set(seg["x<-x"])
+    assert len(r["where"]["band_rms_um"]["x<-x"]) == len(r["where"]["frequency_bands_hz"])
+
+
+def test_augmented_model_predicts_what_the_classical_misses():
+    sc, rec, params, d = diagnosed(4)  # creep
+    assert d.effects and d.effects[0]["type"] == "creep"
+    # a record it has not seen: a new hold experiment of the same rig, another seed
+    rig = parse_rig(sc.rig_text)
+    fresh = characterize(rig, suite="standard", seed=999).experiment("hold_" + sc.axes[0])
+    y_cl = simulate(params, fresh.U)
+    y_aug = simulate_augmented(d.params, d.effects, fresh.t, fresh.U)
+    i = rec.outputs.index(sc.axes[0])
+
+    def rms(y):
+        r = fresh.Y[:, i] - y[:, i]
+        return np.sqrt(np.mean((r - r.mean()) ** 2))
+
+    assert rms(y_aug) < 0.5 * rms(y_cl)
+
+
+def test_insufficient_excitation_without_holds_or_fast_records():
+    rig = load_rig("pt230_94_noise")
+    rec = characterize(rig, suite="paper")
+    d = diagnose(rec, identify(rec).params)
+    c = d.report["candidates"]
+    assert c["creep"]["status"] == "insufficient excitation"
+    assert c["dynamics"]["status"] == "insufficient excitation"
+    assert d.report["verdict"]["effect"] == "none"
+
+
+def test_single_measured_sine(tmp_path):
+    # a single-axis actuator on a sine, with creep: no holds, no fast runs, one record
+    p = BoucWenParams(D=[[0.15]], A=[[0.05]], B=[[0.006]], Gamma=[[0.001]], inputs=("x",), outputs=("x",))
+    t = np.arange(0, 60, 1e-3)
+    u = 150 * np.sin(2 * np.pi * 0.2 * t)
+    y = simulate(p, u[:, None])[:, 0] + np.random.default_rng(0).normal(0, 0.01, t.size)
+    pd.DataFrame({"t": t, "u_x": u, "y_x": y}).to_csv(tmp_path / "sine.csv", index=False)
+    rec = ingest([tmp_path / "sine.csv"])
+    d = diagnose(rec, identify(rec).params)
+    h = d.report["heldout"]
+    assert "last 30 %" in h["split"] and len(h["records"]) == 2
+    assert d.report["verdict"]["effect"] == "none"  # model = data up to noise
+    assert h["rms_before_um"]["x"] == pytest.approx(0.01, rel=0.3)
+
+
+def test_mismatched_params():
+    rec = record(draw(1))
+    with pytest.raises(InputError, match="parameters are for"):
+        diagnose(rec, BoucWenParams(D=[[0.1]], A=[[0.03]], B=[[0.005]], Gamma=[[0.0]]))
+
+
+def test_score_by_hand():
+    trials = [
+        {"seed": 0, "truth": {"effect": "none", "axes": [], "magnitude": {}}, "verdict": {"effect": "none"},
+         "right": True, "heldout_shrinkage_truth_axes": None},
+        {"seed": 1, "truth": {"effect": "none", "axes": [], "magnitude": {}}, "verdict": {"effect": "creep"},
+         "right": False, "heldout_shrinkage_truth_axes": None},
+        {"seed": 2, "truth": {"effect": "creep", "axes": ["x"], "magnitude": {"gain_per_decade": 0.01}},
+         "verdict": {"effect": "creep"}, "right": True, "heldout_shrinkage_truth_axes": 0.8},
+        {"seed": 3, "truth": {"effect": "play", "axes": ["x"], "magnitude": {"half_width_um": 0.2}},
+         "verdict": {"effect": "unexplained"}, "right": True, "heldout_shrinkage_truth_axes": 0.0},
+    ]
+    s = score(trials)
+    assert s["accuracy"] == 0.75 and s["false_alarms_on_none"] == 0.5
+    assert s["confusion"]["none"]["creep"] == 1 and s["confusion"]["play"]["unexplained"] == 1
+    assert s["heldout_shrinkage"]["median"] == 0.8  # play is not a "real" library effect
+    assert s["smallest_detected"]["creep"]["value"] == 0.01
+
+
+def test_blind_trial_reads_truth_only_after_diagnosis():
+    tr = run_trial(4)
+    assert tr["truth"]["effect"] == "creep" and tr["right"]
+
+
+def test_cli_diagnose_and_blind(tmp_path):
+    runner = CliRunner()
+    run = lambda *a: runner.invoke(app, [str(x) for x in a])  # noqa: E731
+    assert run("scenario", "--seed", 4, "-o", tmp_path / "r.mcap", "--truth", tmp_path / "t.json", "-q").exit_code == 0
+    assert run("identify", tmp_path / "r.mcap", "-o", tmp_path / "p.json", "-q").exit_code == 0
+    res = run("diagnose", tmp_path / "r.mcap", "--params", tmp_path / "p.json", "-o", tmp_path / "gap.json",
+              "--report", tmp_path / "gap.md", "--augmented", tmp_path / "aug.json", "-q")
+    assert res.exit_code == 0, res.output
+    assert "verdict creep" in res.stdout
+    aug = read_params_file(tmp_path / "aug.json")
+    assert aug.effects[0]["type"] == "creep"
+    assert "# mbwpipe diagnosis" in (tmp_path / "gap.md").read_text()
+    bad = run("diagnose", tmp_path / "r.mcap", "--params", tmp_path / "r.mcap", "-o", tmp_path / "g2.json")
+    assert bad.exit_code != 0 and "Traceback" not in bad.output and not (tmp_path / "g2.json").exists()
+    res = run("blind", "--trials", 2, "--jobs", 1, "-o", tmp_path / "b.json", "--report", tmp_path / "b.md", "-q")
+    assert res.exit_code == 0, res.output
+    b = json.loads((tmp_path / "b.json").read_text())
+    assert b["score"]["trials"] == 2 and "Confusion matrix" in (tmp_path / "b.md").read_text()
