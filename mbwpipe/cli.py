@@ -232,7 +232,8 @@ def compensate(
                                   "nothing is simulated.")
     ] = None,
     rig: Annotated[str, typer.Option("--rig", help="Rig to drive (TOML or built-in name).")] = "pt230_94",
-    compensator: Annotated[str, typer.Option("--compensator", help="bouc-wen (Eq. 17-18), linear or inverse-d.")
+    compensator: Annotated[str, typer.Option("--compensator", help="bouc-wen (Eq. 17-18), augmented (with the "
+                                             "effects of a diagnosed parameter file), linear or inverse-d.")
                            ] = "bouc-wen",
     baseline: Annotated[str, typer.Option("--baseline", help="Also run this baseline: linear, inverse-d or none.")
                         ] = "linear",
@@ -283,7 +284,7 @@ def compensate(
     lim: float | tuple[float, ...] = (limit if limit is not None else
                                       (tuple(config.limit_v) if config is not None else 250.0))
     opts = CompensateOptions(compensator=compensator, loop=loop, limit_v=lim, pinv=pinv,
-                             linear_gain_um_per_v=gains)
+                             linear_gain_um_per_v=gains, effects=doc.effects)
     if on_saturation == "stop":
         for ref in refs:
             cmd = feedforward(params, ref.t, ref.R, opts)

@@ -39,7 +39,7 @@ from .model import BoucWenParams, simulate
 from .protocols import triangle
 
 FloatArray = NDArray[np.float64]
-COMPENSATORS = ("bouc-wen", "linear", "inverse-d")
+COMPENSATORS = ("bouc-wen", "augmented", "linear", "inverse-d")
 LOOPS = ("exact", "previous")
 SINGULAR_RCOND = 1e-10
 
@@ -67,6 +67,7 @@ class CompensateOptions:
 
     compensator: str = "bouc-wen"
     loop: str = "exact"
+    effects: tuple[dict[str, Any], ...] = ()  # augmented model (diagnose), for compensator "augmented"
     limit_v: float | tuple[float, ...] = 250.0
     pinv: bool = False
     linear_gain_um_per_v: tuple[float, ...] | None = None
@@ -167,6 +168,8 @@ def feedforward(params: BoucWenParams, t: ArrayLike, R: ArrayLike, options: Comp
         raise InputError("the reference has non-finite values")
     lim = _limits(opts, k)
     info: dict[str, Any] = {"compensator": opts.compensator, "limit_v": lim.tolist()}
+    if opts.compensator == "augmented":
+        return _feedforward_augmented(params, t_arr, Ra, opts)
     if opts.compensator == "bouc-wen":
         P = inverse_gain(params.D, pinv=opts.pinv)
         U, Y, stats = _run_kernel(params, P, Ra, lim, opts.loop == "exact", opts)
@@ -196,12 +199,51 @@ def feedforward(params: BoucWenParams, t: ArrayLike, R: ArrayLike, options: Comp
                    mean_iterations=iters, info=info)
 
 
+def _feedforward_augmented(params: BoucWenParams, t: FloatArray, R: FloatArray, opts: CompensateOptions,
+                           *, max_outer: int = 30, tol_um: float = 1e-9) -> Command:
+    """The inverse-multiplicative compensator of the augmented model (Bouc-Wen core + diagnosed effects).
+
+    The effects (creep, asymmetry) are causal functions of the command, so
+    the augmented equation y_ref = D U - H(U) + E(U) is solved by iterating
+    on the whole trajectory: U = compensate(y_ref - E(U)) with the Bouc-Wen
+    compensator, E from the previous iterate.  E at sample q depends on
+    commands up to q only, so the fixed point is the causal, sample-by-sample
+    solution a real-time board would compute with the effects' filter
+    states; the iteration stops when the corrected reference moves by less
+    than ``tol_um``.  Dynamics (the bending mode) are not inverted: below
+    1 % of the mode frequency, as in the paper's references, they are
+    negligible.  Drift is not predictable and is not compensated.
+    """
+    from .augmented import simulate_augmented
+
+    if not opts.effects:
+        raise InputError("the augmented compensator needs a parameter file with effects (from mbwpipe diagnose)")
+    invertible = tuple(e for e in opts.effects if e.get("type") in ("creep", "asymmetry"))
+    base = CompensateOptions(**{**opts.__dict__, "compensator": "bouc-wen", "effects": ()})
+    R_eff = R.copy()
+    cmd = feedforward(params, t, R_eff, base)
+    outer = 0
+    for outer in range(1, max_outer + 1):
+        Y_aug = simulate_augmented(params, invertible, t, cmd.U)
+        R_new = R - (Y_aug - cmd.Y_model)
+        step = float(np.max(np.abs(R_new - R_eff)))
+        R_eff = R_new
+        cmd = feedforward(params, t, R_eff, base)
+        if step <= tol_um:
+            break
+    Y = simulate_augmented(params, invertible, t, cmd.U)
+    info = cmd.info | {"compensator": "augmented", "effects": [e["type"] for e in invertible],
+                       "outer_iterations": outer}
+    return Command(t=t, R=R, U=cmd.U, Y_model=Y, n_saturated=cmd.n_saturated, n_unconverged=cmd.n_unconverged,
+                   mean_iterations=cmd.mean_iterations, info=info)
+
+
 def loop_closure_cost(params: BoucWenParams, t: ArrayLike, R: ArrayLike, options: CompensateOptions) -> dict[str, float]:
     """Model tracking RMS (µm) with the loop solved exactly and with the previous-step state."""
     out = {}
     for loop in LOOPS:
         cmd = feedforward(params, t, R, CompensateOptions(**{**options.__dict__, "compensator": "bouc-wen",
-                                                             "loop": loop}))
+                                                             "loop": loop, "effects": ()}))
         out[f"{loop}_model_rms_um"] = float(np.sqrt(np.mean((cmd.Y_model - cmd.R) ** 2)))
         out[f"{loop}_model_max_um"] = float(np.max(np.abs(cmd.Y_model - cmd.R)))
     return out
@@ -237,10 +279,11 @@ def run_log(
     seed = rig.seed if seed is None else int(seed)
     runs = [(options.compensator, options)]
     if baseline and baseline != options.compensator:
-        runs.append((baseline, CompensateOptions(**{**options.__dict__, "compensator": baseline})))
+        runs.append((baseline, CompensateOptions(**{**options.__dict__, "compensator": baseline, "effects": ()})))
     exps = []
     for ref in references:
-        closure = loop_closure_cost(params, ref.t, ref.R, options) if options.compensator == "bouc-wen" else {}
+        closure = (loop_closure_cost(params, ref.t, ref.R, options)
+                   if options.compensator in ("bouc-wen", "augmented") else {})
         for label, opts in runs:
             cmd = feedforward(params, ref.t, ref.R, opts)
             name = ref.name if label == options.compensator else f"{ref.name}.{label}"

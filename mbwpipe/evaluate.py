@@ -216,6 +216,7 @@ def evaluate(recordings: Sequence[tuple[str, Recording]]) -> dict[str, Any]:
 def _table1(result: dict[str, Any]) -> list[dict[str, Any]]:
     rows = []
     after = result.get("after", {}).get("bouc-wen", {})
+    aug = result.get("after", {}).get("augmented", {})
     before = result.get("before", {})
     for group in ("hysteresis", "coupling"):
         for key, (pb, pa) in PAPER_TABLE_I[group].items():
@@ -229,7 +230,8 @@ def _table1(result: dict[str, Any]) -> list[dict[str, Any]]:
             rows.append({"measure": group, "transfer": key, "paper_before_pct": pb, "ours_before_pct": ob,
                          "diff_before_pp": None if ob is None else ob - pb, "paper_after_pct": pa,
                          "ours_after_pct": oa, "ours_after_at_paper_resolution_pct": oa_res,
-                         "diff_after_pp": None if oa is None else oa - pa})
+                         "diff_after_pp": None if oa is None else oa - pa,
+                         "ours_after_augmented_pct": aug.get(group, {}).get(key, {}).get("ratio_pct")})
     return rows
 
 
@@ -244,15 +246,17 @@ def report_markdown(metrics: dict[str, Any], *, title: str = "mbwpipe evaluation
         L += ["## Table I: hysteresis and coupling amplitudes (%)", "",
               f"Paper: {PAPER_SOURCE}. Ours: this run's recordings, compensator `bouc-wen`.", "",
               "| measure | transfer | paper before | ours before | Δ (pp) | paper after | ours after | Δ (pp) "
-              "| ours after, 0.1 µm |",
-              "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+              "| ours after, 0.1 µm | ours after, augmented |",
+              "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for r in metrics["table1"]:
             L.append(f"| {r['measure']} | {r['transfer']} | {r['paper_before_pct']:.1f} | {_f(r['ours_before_pct'])} | "
                      f"{_f(r['diff_before_pp'], '{:+.2f}')} | {r['paper_after_pct']:.1f} | "
                      f"{_f(r['ours_after_pct'])} | {_f(r['diff_after_pp'], '{:+.2f}')} | "
-                     f"{_f(r['ours_after_at_paper_resolution_pct'], '{:.1f}')} |")
-        L += ["", "The last column rounds h, H_cpl and H to 0.1 µm as the paper prints them "
-              "(its 0.0 entries mean below 0.05 µm).", ""]
+                     f"{_f(r['ours_after_at_paper_resolution_pct'], '{:.1f}')} | "
+                     f"{_f(r.get('ours_after_augmented_pct'))} |")
+        L += ["", "Column *0.1 µm* rounds h, H_cpl and H to 0.1 µm as the paper prints them (its 0.0 entries "
+              "mean below 0.05 µm); *augmented* is the compensator with the diagnosed effects (mbwpipe "
+              "diagnose), beyond the paper.", ""]
     for label, block in [("before compensation", metrics.get("before"))] + [
             (f"after compensation: `{c}`", b) for c, b in metrics.get("after", {}).items()]:
         if not block:

@@ -10,7 +10,7 @@ MBW  := $(BIN)/mbwpipe
 
 .PHONY: paper
 paper: $(OUT)/report.md $(OUT)/gap.json
-	@sed -n '/^## Table I/,/^The last column/p' $(OUT)/report.md
+	@sed -n '/^## Table I/,/^Column/p' $(OUT)/report.md
 	@sed -n '3p' $(OUT)/gap.md
 	@echo "paper pipeline done: report in $(OUT)/report.md, figures in $(OUT)/metrics.json, gap in $(OUT)/gap.md"
 
@@ -28,8 +28,12 @@ $(OUT)/params.json: $(OUT)/characterization.mcap
 $(OUT)/run.mcap: $(OUT)/params.json
 	$(MBW) compensate $< --rig $(RIG) --seed $(SEED) --reference paper --baseline linear -o $@
 
+# Beyond the paper: the compensator with the diagnosed effects (gap.json below)
+$(OUT)/run_augmented.mcap: $(OUT)/augmented.json
+	$(MBW) compensate $< --compensator augmented --baseline none --rig $(RIG) --seed $(SEED) --reference paper -o $@
+
 # Table I and the tracking errors, as JSON and as a Markdown report
-$(OUT)/metrics.json: $(OUT)/characterization.mcap $(OUT)/run.mcap
+$(OUT)/metrics.json: $(OUT)/characterization.mcap $(OUT)/run.mcap $(OUT)/run_augmented.mcap
 	$(MBW) evaluate $^ -o $@ --report $(OUT)/report.md
 
 $(OUT)/report.md: $(OUT)/metrics.json

@@ -146,3 +146,35 @@ def test_cli_diagnose_and_blind(tmp_path):
     assert res.exit_code == 0, res.output
     b = json.loads((tmp_path / "b.json").read_text())
     assert b["score"]["trials"] == 2 and "Confusion matrix" in (tmp_path / "b.md").read_text()
+
+
+def test_augmented_compensator_beats_the_classical_on_the_realistic_rig():
+    from mbwpipe.compensate import CompensateOptions, run_log
+    from mbwpipe.evaluate import evaluate
+    from mbwpipe.references import builtin
+
+    rig = load_rig("pt230_94")
+    rec = characterize(rig, suite="standard")
+    params = identify(rec).params
+    d = diagnose(rec, params)
+    assert {e["type"] for e in d.effects} & {"creep", "asymmetry"}
+    refs = builtin("paper", params)
+    classical = run_log(params, refs, rig, CompensateOptions(), baseline=None)
+    augmented = run_log(d.params, refs, rig, CompensateOptions(compensator="augmented", effects=d.effects),
+                        baseline=None)
+    m = evaluate([("char", rec), ("classical", classical), ("augmented", augmented)])
+    for axis in ("x", "y", "z"):
+        assert m["after"]["augmented"]["hysteresis"][axis]["ratio_pct"] < \
+            0.7 * m["after"]["bouc-wen"]["hysteresis"][axis]["ratio_pct"]
+    worst = lambda c: max(v["ratio_pct"] for v in m["after"][c]["coupling"].values())  # noqa: E731
+    assert worst("augmented") < worst("bouc-wen")
+    lis = m["tracking"]["lissajous"]
+    for axis in ("x", "y"):
+        assert lis["augmented"][axis]["rms_pct"] < 0.5 * lis["bouc-wen"][axis]["rms_pct"]
+
+
+def test_augmented_compensator_needs_effects(ideal_rig):
+    from mbwpipe.compensate import CompensateOptions, feedforward
+
+    with pytest.raises(InputError, match="needs a parameter file with effects"):
+        feedforward(ideal_rig.params, np.arange(10.0), np.zeros((10, 3)), CompensateOptions(compensator="augmented"))
