@@ -13,7 +13,8 @@ the measured value, the baseline and their ratio.  Targets (issue 2):
   previous-step compensator written per sample in numpy, Euler steps);
 - identify the full 3x3 model from a characterisation recording in < 2 s
   of wall time, process start included (baseline: ``mbwpipe --version``,
-  the bare process start).
+  the bare process start);
+- diagnose the full standard suite in < 60 s (baseline: identify on it).
 """
 
 from __future__ import annotations
@@ -146,6 +147,21 @@ def bench_suite() -> None:
          "suite, ideal rig)")
 
 
+def bench_diagnose() -> None:
+    from mbwpipe.diagnose import diagnose
+    from mbwpipe.identify import identify
+
+    rec = characterize(load_rig("pt230_94"), suite="standard")
+    t0 = time.perf_counter()
+    params = identify(rec).params
+    base = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    diagnose(rec, params)
+    t = time.perf_counter() - t0
+    line("diagnose the full standard suite", f"{t:.2f} s", f"{base:.2f} s", t / base, "< 60 s (baseline: "
+         "identify on the same recording)")
+
+
 def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -154,6 +170,7 @@ def main() -> None:
         bench_suite()
         bench_read(tmp)
         bench_identify(tmp)
+        bench_diagnose()
 
 
 if __name__ == "__main__":

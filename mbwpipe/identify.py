@@ -60,6 +60,7 @@ FloatArray = NDArray[np.float64]
 SPLIT_CONVENTION = "proportional: A_ij / D_ij = A_jj / D_jj for i != j (A_ij = 0 where j has no direct transfer)"
 METHODS = ("auto", "staged", "joint")
 NULL_RTOL = 1e-6  # singular value ratio under which a direction counts as undetermined
+RTOL = 1e-8  # relative cost decrease under which a fit has converged
 
 
 @dataclass(frozen=True)
@@ -246,7 +247,7 @@ def _typical(layout_fields: NDArray[np.int64], theta: FloatArray) -> FloatArray:
 def _fit(fun: Callable[[FloatArray], FloatArray], x0: FloatArray, fields: NDArray[np.int64],
          max_nfev: int) -> LMResult:
     n_iter = max(3, max_nfev // (x0.size + 2))
-    return levenberg_marquardt(fun, x0, typical=_typical(fields, x0), max_iter=n_iter)
+    return levenberg_marquardt(fun, x0, typical=_typical(fields, x0), max_iter=n_iter, rtol=RTOL)
 
 
 # --------------------------------------------------------------------------

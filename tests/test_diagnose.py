@@ -178,3 +178,14 @@ def test_augmented_compensator_needs_effects(ideal_rig):
 
     with pytest.raises(InputError, match="needs a parameter file with effects"):
         feedforward(ideal_rig.params, np.arange(10.0), np.zeros((10, 3)), CompensateOptions(compensator="augmented"))
+
+
+@pytest.mark.parametrize("n,k", [(3, 2), (2, 3)])
+def test_rectangular_systems(n, k):
+    from .conftest import rect_rig
+
+    rig = parse_rig(rect_rig(n, k, seed=3, noise=0.02).text + '\n[[effects]]\ntype = "creep"\ngain_per_decade = 0.01\n')
+    rec = characterize(rig, suite="standard")
+    d = diagnose(rec, identify(rec).params)
+    assert d.report["verdict"]["effect"] == "creep"
+    assert d.report["heldout"]["overall"]["shrinkage"] > 0.5
