@@ -9,6 +9,7 @@ the measured value, the baseline and their ratio.  Targets (issue 2):
   (baseline: the paper suite on the ideal rig);
 - read 1 M samples x 6 channels well under 1 s (baseline: reading the same
   bytes raw with numpy);
+- convert a 1 M-sample recording to .rrd in < 2 s (baseline: reading it);
 - one compensator step (3x3) in under 1 µs per sample (baseline: the
   previous-step compensator written per sample in numpy, Euler steps);
 - identify the full 3x3 model from a characterisation recording in < 2 s
@@ -89,6 +90,11 @@ def bench_read(tmp: Path) -> None:
     t_read = best_of(lambda: read_recording(path), 3)
     t_raw = best_of(lambda: np.fromfile(raw), 3)
     line("read 1 M samples x 6 channels", f"{t_read:.3f} s", f"{t_raw:.3f} s", t_read / t_raw, "well under 1 s")
+    from mbwpipe.view import write_rrd
+
+    t_view = best_of(lambda: write_rrd(tmp / "big.rrd", rec, name="big"), 3)
+    line("view: 1 M-sample recording -> .rrd", f"{t_view:.3f} s", f"{t_read:.3f} s", t_view / t_read,
+         "< 2 s (baseline: reading it)")
 
 
 def bench_identify(tmp: Path) -> None:

@@ -96,6 +96,24 @@ def _csv(value: str | None) -> tuple[str, ...] | None:
 
 
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress messages.")]
+Rrd = Annotated[Path | None, typer.Option("--rrd", help="Also write the recording as an .rrd for the rerun viewer.")]
+
+
+def _write_with_rrd(output: Path, rrd: Path | None, rec: Any) -> None:
+    """Write a recording and, if asked, its .rrd; a failure leaves neither."""
+    from .formats.recording import write_recording
+
+    if rrd is not None:
+        from .view import write_rrd
+
+        _distinct_output(rrd, output)
+        write_rrd(rrd, rec, name=output.stem)
+    try:
+        write_recording(output, rec)
+    except BaseException:
+        if rrd is not None and rrd.exists():
+            rrd.unlink()
+        raise
 
 
 @app.command()
@@ -108,6 +126,7 @@ def characterize(
     suite: Annotated[str, typer.Option("--suite", help="Protocol suite (see mbwpipe.protocols).")] = "paper",
     seed: Annotated[int | None, typer.Option("--seed", help="Seed of noise and effects (default: the rig's).")] = None,
     amplitude: Annotated[float, typer.Option("--amplitude", help="Peak voltage of the major loops, V.")] = 200.0,
+    rrd: Rrd = None,
     quiet: Quiet = False,
 ) -> None:
     """Run the characterisation protocol on a simulated rig and write a recording."""
@@ -117,7 +136,7 @@ def characterize(
 
     config = load_rig(rig)
     rec = run(config, suite=suite, seed=seed, amplitude_v=amplitude, progress=_say(quiet))
-    write_recording(output, rec)
+    _write_with_rrd(output, rrd, rec)
     typer.echo(f"{output}: {len(rec.experiments)} experiments, {rec.n_samples} samples, rig {config.name}, seed {rec.seed}")
 
 
@@ -139,6 +158,7 @@ def ingest(
     columns: Annotated[
         str | None, typer.Option("--columns", help="Column names of a plain 2-D .npy array, comma separated.")
     ] = None,
+    rrd: Rrd = None,
     quiet: Quiet = False,
 ) -> None:
     """Convert lab exports into a recording."""
@@ -156,7 +176,7 @@ def ingest(
     opts = LabOptions(rename=mapping, input_unit=input_unit, output_unit=output_unit,
                       sample_rate_hz=sample_rate, columns=_csv(columns))
     rec = run(files, opts)
-    write_recording(output, rec)
+    _write_with_rrd(output, rrd, rec)
     typer.echo(f"{output}: {len(rec.experiments)} experiments, {rec.n_inputs} inputs x {rec.n_outputs} outputs, "
                f"{rec.n_samples} samples")
 
@@ -250,6 +270,7 @@ def compensate(
                              ] = "warn",
     seed: Annotated[int | None, typer.Option("--seed", help="Seed of the rig's noise (default: the rig's).")
                     ] = None,
+    rrd: Rrd = None,
     quiet: Quiet = False,
 ) -> None:
     """Feedforward-compensate a reference with the identified model; run it on a rig or export the commands."""
@@ -313,7 +334,7 @@ def compensate(
     say(f"{len(refs)} references on rig {config.name}, compensator {compensator}, baseline {baseline}")
     run = run_log(params, refs, config, opts, baseline=None if baseline == "none" else baseline, seed=seed,
                   provenance=provenance | {"rig": config.name})
-    write_recording(output, run)
+    _write_with_rrd(output, rrd, run)
     sat = sum(int(e.info.get("n_saturated", 0)) for e in run.experiments)
     typer.echo(f"{output}: {len(run.experiments)} runs, {sat} saturated samples")
 
@@ -462,3 +483,43 @@ def blind(
     typer.echo(f"{output}: {s['trials']} trials, {100 * s['accuracy']:.0f} % right, false alarms on none "
                f"{'-' if fa is None else f'{100 * fa:.0f} %'}, median held-out shrinkage "
                f"{'-' if med is None else f'{100 * med:.0f} %'}")
+
+
+@app.command()
+@_guard("view")
+def view(
+    file: Annotated[Path, typer.Argument(help="A recording or run log (.mcap), or a diagnosis (.json).")],
+    output: Annotated[Path | None, typer.Option("--output", "-o", help="The .rrd to write (default: FILE.rrd).")
+                      ] = None,
+    recording: Annotated[Path | None, typer.Option("--recording", help="For a diagnosis: its recording.")] = None,
+    params: Annotated[Path | None, typer.Option("--params", help="For a diagnosis: the classical parameters.")
+                      ] = None,
+    augmented: Annotated[Path | None, typer.Option("--augmented", help="For a diagnosis: the augmented "
+                                                   "parameters (default: without effects).")] = None,
+    spawn: Annotated[bool, typer.Option("--spawn", help="Open the rerun viewer on the result.")] = False,
+    quiet: Quiet = False,
+) -> None:
+    """Convert a recording, run log or diagnosis to an .rrd for the rerun viewer."""
+    from .formats.params import read_params_file
+    from .formats.recording import read_recording
+    from .view import diagnosis_series, write_rrd
+
+    out = output if output is not None else file.with_suffix(".rrd")
+    _distinct_output(out, file)
+    diag = None
+    if file.suffix.lower() == ".json":
+        if recording is None or params is None:
+            raise InputError("a diagnosis needs --recording REC.mcap and --params PARAMS.json")
+        rec = read_recording(recording)
+        classical = read_params_file(params).params
+        aug = read_params_file(augmented) if augmented is not None else None
+        diag = diagnosis_series(rec, classical, aug.params if aug else classical, aug.effects if aug else ())
+    else:
+        rec = read_recording(file)
+    views = write_rrd(out, rec, name=file.stem, diagnosis=diag)
+    typer.echo(f"{out}: " + ", ".join(f"{len(v)} {k}" for k, v in views.items() if v))
+    if spawn:
+        import subprocess
+        import sys
+
+        subprocess.Popen([sys.executable, "-m", "rerun", str(out)])

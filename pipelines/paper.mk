@@ -9,7 +9,7 @@ OUT  ?= recordings/paper
 MBW  := $(BIN)/mbwpipe
 
 .PHONY: paper
-paper: $(OUT)/report.md $(OUT)/gap.json
+paper: $(OUT)/report.md $(OUT)/gap.json views
 	@sed -n '/^## Table I/,/^Column/p' $(OUT)/report.md
 	@sed -n '3p' $(OUT)/gap.md
 	@echo "paper pipeline done: report in $(OUT)/report.md, figures in $(OUT)/metrics.json, gap in $(OUT)/gap.md"
@@ -54,3 +54,13 @@ blind: $(BLIND_OUT)/blind.json
 
 $(BLIND_OUT)/blind.json: $(STAMP) $(SOURCES)
 	$(MBW) blind --trials $(BLIND_TRIALS) -o $@ --report $(BLIND_OUT)/blind.md
+
+# Views for the rerun viewer (rerun FILE.rrd): loops, signals, runs, the scan, the diagnosis
+.PHONY: views
+views: $(OUT)/characterization.rrd $(OUT)/run.rrd $(OUT)/gap.rrd
+
+$(OUT)/%.rrd: $(OUT)/%.mcap
+	$(MBW) view $< -o $@
+
+$(OUT)/gap.rrd: $(OUT)/gap.json $(OUT)/characterization.mcap $(OUT)/params.json $(OUT)/augmented.json
+	$(MBW) view $< --recording $(OUT)/characterization.mcap --params $(OUT)/params.json --augmented $(OUT)/augmented.json -o $@

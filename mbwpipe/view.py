@@ -1,0 +1,178 @@
+"""view: recordings, run logs and diagnoses as .rrd files for the rerun viewer (a read-only leaf).
+
+Entity layout (timeline ``time``: seconds from each experiment's start):
+
+- ``/signals/<experiment>/u`` (k series, V) and ``/signals/<experiment>/y``
+  (n series, µm); run logs add ``/signals/<experiment>/ref`` and
+  ``/signals/<experiment>/error`` (y - y_ref, µm);
+- ``/loops/<output>_vs_<input>``: the hysteresis loop y_i against U_j of the
+  external one-input loop of input j, one 2-D line strip, each panel scaled
+  to [-1, 1] on both axes (so that small coupling loops are readable) with
+  y pointing up; the physical ranges are in the strip's label;
+- ``/run_loops/<experiment>/<output>``: y_i against y_ref_i of the runs with
+  one reference axis moving;
+- ``/scans/<experiment>/measured`` and ``.../reference``: X-Y traces (the
+  first two outputs, µm) of runs with two moving reference axes (the
+  Lissajous scan);
+- diagnosis (with ``--diagnosis``): ``/diagnosis/<experiment>/residual``
+  (classical model), ``/diagnosis/<experiment>/residual_augmented``, and
+  ``/diagnosis/<experiment>/segments/<class>`` (the classical residual where
+  the segment class holds, NaN elsewhere: the localised segments).
+
+The default blueprint has a tab per group: loops (an n x k grid, shown
+first), signals, runs, scans, diagnosis.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .formats.recording import Experiment, Recording, excited_inputs
+from .paths import external_loops
+
+FloatArray = NDArray[np.float64]
+MAX_LOOP_POINTS = 20_000
+
+
+def _loop_strip(x: FloatArray, y: FloatArray) -> tuple[FloatArray, str]:
+    step = max(1, x.size // MAX_LOOP_POINTS)
+    xs, ys = x[::step], y[::step]
+    def norm(v: FloatArray) -> FloatArray:
+        c = 0.5 * (v.max() + v.min())
+        h = 0.5 * (v.max() - v.min())
+        return (v - c) / (h if h > 0 else 1.0)
+    pts = np.column_stack([norm(xs), -norm(ys)])  # the 2-D view has y pointing down
+    label = f"x {x.min():.3g}..{x.max():.3g}, y {y.min():.4g}..{y.max():.4g}"
+    return pts, label
+
+
+def _series(rec: Any, path: str, t: FloatArray, values: FloatArray, names: Sequence[str]) -> None:
+    import rerun as rr
+
+    rec.log(path, rr.SeriesLines(names=list(names)), static=True)
+    rec.send_columns(path, indexes=[rr.TimeColumn("time", duration=t)],
+                     columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values, dtype=np.float64)))
+
+
+def build_rrd(path: str | os.PathLike[str], recording: Recording, *, name: str = "recording",
+              diagnosis: dict[str, Any] | None = None) -> dict[str, list[str]]:
+    """Write ``recording`` (and optionally a diagnosis' series) to an .rrd at ``path``; returns the views made."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    ins, outs = recording.inputs, recording.outputs
+    # loops first: what a piezo engineer looks at first
+    views: dict[str, list[Any]] = {"loops": [], "signals": [], "runs": [], "scans": [], "diagnosis": []}
+    rr.set_strict_mode(True)
+    with rr.RecordingStream("mbwpipe", recording_id=name) as rec:
+        for e in recording.experiments:
+            base = f"/signals/{e.name}"
+            _series(rec, f"{base}/u", e.t, e.U, [f"U_{x} (V)" for x in ins])
+            _series(rec, f"{base}/y", e.t, e.Y, [f"{x} (µm)" for x in outs])
+            group = [rrb.TimeSeriesView(origin=f"{base}/u", name=f"{e.name}: U (V)"),
+                     rrb.TimeSeriesView(origin=f"{base}/y", name=f"{e.name}: y (µm)")]
+            if e.R is not None:
+                _series(rec, f"{base}/ref", e.t, e.R, [f"{x} ref (µm)" for x in outs])
+                _series(rec, f"{base}/error", e.t, e.Y - e.R, [f"{x} - ref (µm)" for x in outs])
+                group.append(rrb.TimeSeriesView(origin=f"{base}/error", name=f"{e.name}: error (µm)"))
+            views["signals"].append(rrb.Vertical(*group, name=e.name))
+        # the n x k loop grid from the external one-input loops (open loop)
+        open_loop = [e for e in recording.experiments if e.R is None]
+        cells = []
+        for i, o in enumerate(outs):
+            for j, x in enumerate(ins):
+                mine = [e for e in open_loop if excited_inputs(e.U, ins) == (x,)]
+                chosen = external_loops(mine, j, lambda e: (e.t, e.U))
+                if not chosen:
+                    continue
+                e = chosen[0]
+                pts, label = _loop_strip(e.U[:, j], e.Y[:, i])
+                ent = f"/loops/{o}_vs_{x}"
+                rec.log(ent, rr.LineStrips2D([pts], labels=[f"{o} vs U_{x} ({e.name}): {label}"]), static=True)
+                cells.append(rrb.Spatial2DView(origin=ent, name=f"{o} vs U_{x}"))
+        if cells:
+            views["loops"].append(rrb.Grid(*cells, grid_columns=len(ins), name="loops y_i(U_j)"))
+        for e in recording.experiments:
+            if e.R is None:
+                continue
+            moving = [i for i in range(len(outs)) if np.ptp(e.R[:, i]) > 1e-9]
+            if len(moving) == 1:
+                i = moving[0]
+                pts, label = _loop_strip(e.R[:, i], e.Y[:, i])
+                ent = f"/run_loops/{e.name}/{outs[i]}"
+                rec.log(ent, rr.LineStrips2D([pts], labels=[f"{outs[i]} vs ref ({e.name}): {label}"]), static=True)
+                views["runs"].append(rrb.Spatial2DView(origin=ent, name=f"{e.name}: {outs[i]} vs ref"))
+            elif len(moving) >= 2:
+                a, b = moving[:2]
+                step = max(1, e.t.size // MAX_LOOP_POINTS)
+                meas = np.column_stack([e.Y[::step, a], -e.Y[::step, b]])
+                ref = np.column_stack([e.R[::step, a], -e.R[::step, b]])
+                ent = f"/scans/{e.name}"
+                rec.log(f"{ent}/reference", rr.LineStrips2D([ref], colors=[[120, 120, 120]]), static=True)
+                rec.log(f"{ent}/measured", rr.LineStrips2D([meas], colors=[[230, 80, 40]]), static=True)
+                views["scans"].append(rrb.Spatial2DView(origin=ent, name=f"{e.name}: {outs[a]}-{outs[b]} (µm)"))
+        if diagnosis is not None:
+            for ename, d in diagnosis.items():
+                base = f"/diagnosis/{ename}"
+                step = max(1, d["t"].size // MAX_LOOP_POINTS)  # a view: thin long records
+                t = d["t"][::step]
+                d = {"residual": d["residual"][::step], "residual_augmented": d["residual_augmented"][::step],
+                     "segments": {c: m[::step] for c, m in d["segments"].items()}}
+                _series(rec, f"{base}/residual", t, d["residual"], [f"{x} classical (µm)" for x in outs])
+                _series(rec, f"{base}/residual_augmented", t, d["residual_augmented"],
+                        [f"{x} augmented (µm)" for x in outs])
+                group = [rrb.TimeSeriesView(origin=f"{base}/residual", name=f"{ename}: residual, classical"),
+                         rrb.TimeSeriesView(origin=f"{base}/residual_augmented", name=f"{ename}: residual, augmented")]
+                for cls, mask in d["segments"].items():
+                    ent = f"{base}/segments/{cls.replace(' ', '_')}"
+                    _series(rec, ent, t, np.where(mask[:, None], d["residual"], np.nan), [f"{x} {cls}" for x in outs])
+                group.append(rrb.TimeSeriesView(origin=f"{base}/segments", name=f"{ename}: residual by segment"))
+                views["diagnosis"].append(rrb.Vertical(*group, name=ename))
+        tabs = [rrb.Tabs(*v, name=k) for k, v in views.items() if v]
+        blueprint = rrb.Blueprint(rrb.Tabs(*tabs), collapse_panels=True)
+        rec.save(path, default_blueprint=blueprint)
+    return {k: [getattr(x, "name", "") for x in v] for k, v in views.items()}
+
+
+def diagnosis_series(recording: Recording, params: Any, augmented: Any, effects: Sequence[dict[str, Any]]
+                     ) -> dict[str, dict[str, Any]]:
+    """Residuals of the classical and augmented models per experiment, and the segment masks of diagnose."""
+    from .augmented import simulate_augmented
+    from .diagnose import _records, _segment_masks
+    from .model import simulate
+
+    out = {}
+    for r in _records(recording, params):
+        e: Experiment = recording.experiment(r.name)
+        res = e.Y - simulate(params, e.U)
+        res -= res.mean(axis=0)
+        res_a = e.Y - simulate_augmented(augmented, effects, e.t, e.U)
+        res_a -= res_a.mean(axis=0)
+        j = r.excited[0] if len(r.excited) == 1 else None
+        out[r.name] = {"t": e.t, "residual": res, "residual_augmented": res_a, "segments": _segment_masks(r, j)}
+    return out
+
+
+def write_rrd(path: str | os.PathLike[str], recording: Recording, *, name: str = "recording",
+              diagnosis: dict[str, Any] | None = None) -> dict[str, list[str]]:
+    """:func:`build_rrd` to a temporary file renamed onto ``path``: a failure leaves nothing."""
+    import tempfile
+    from pathlib import Path
+
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        views = build_rrd(tmp, recording, name=name, diagnosis=diagnosis)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return views

@@ -1,0 +1,141 @@
+"""view: .rrd files read back with rerun's own reader, and (when possible) the real viewer headless."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+rr = pytest.importorskip("rerun")
+from rerun.chunk import RrdReader  # noqa: E402
+
+from mbwpipe.cli import app  # noqa: E402
+from mbwpipe.compensate import CompensateOptions, run_log  # noqa: E402
+from mbwpipe.references import builtin  # noqa: E402
+from mbwpipe.view import build_rrd  # noqa: E402
+
+
+def read_back(path):
+    """entity path -> (rows, list of component columns as python lists)"""
+    out = defaultdict(lambda: {"rows": 0, "values": defaultdict(list)})
+    for chunk in RrdReader(str(path)).stream():
+        rb = chunk.to_record_batch()
+        ent = out[chunk.entity_path]
+        if not chunk.is_static:
+            ent["rows"] += chunk.num_rows
+        for name in rb.schema.names:
+            if name.startswith(("Scalars:", "LineStrips2D:")):
+                ent["values"][name] += rb.column(name).to_pylist()
+            if name == "time":
+                ent["values"]["time"] += rb.column(name).to_pylist()
+    return out
+
+
+def test_recording_round_trip(tmp_path, ideal_rec):
+    views = build_rrd(tmp_path / "c.rrd", ideal_rec, name="char")
+    assert len(views["signals"]) == len(ideal_rec.experiments) and views["loops"]
+    back = read_back(tmp_path / "c.rrd")
+    for e in ideal_rec.experiments:
+        y = back[f"/signals/{e.name}/y"]
+        assert y["rows"] == e.n_samples
+        np.testing.assert_array_equal(np.array(y["values"]["Scalars:scalars"]), e.Y)
+        assert back[f"/signals/{e.name}/u"]["rows"] == e.n_samples
+    loops = [p for p in back if p.startswith("/loops/")]
+    assert sorted(loops) == sorted(f"/loops/{o}_vs_{i}" for o in "xyz" for i in "xyz")
+    strip = np.array(back["/loops/z_vs_x"]["values"]["LineStrips2D:strips"][0][0])
+    assert strip.shape[1] == 2 and np.abs(strip).max() == pytest.approx(1.0)  # each panel scaled to [-1, 1]
+
+
+def test_run_log_views(tmp_path, ideal_rig, ideal_fit):
+    refs = builtin("paper", ideal_fit.params)
+    run = run_log(ideal_fit.params, refs, ideal_rig, CompensateOptions(), baseline=None)
+    views = build_rrd(tmp_path / "r.rrd", run, name="run")
+    assert len(views["runs"]) == 3 and len(views["scans"]) == 1
+    back = read_back(tmp_path / "r.rrd")
+    e = run.experiment("lissajous")
+    err = np.array(back["/signals/lissajous/error"]["values"]["Scalars:scalars"])
+    np.testing.assert_allclose(err, e.Y - e.R)
+    assert "/scans/lissajous/measured" in back and "/scans/lissajous/reference" in back
+    assert "/run_loops/tri_x/x" in back
+
+
+def test_cli_view_and_rrd_options(tmp_path):
+    runner = CliRunner()
+    res = runner.invoke(app, ["characterize", "--rig", "pt230_94_ideal", "--suite", "paper", "-o",
+                              str(tmp_path / "c.mcap"), "--rrd", str(tmp_path / "c.rrd"), "-q"])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "c.rrd").stat().st_size > 0
+    res = runner.invoke(app, ["view", str(tmp_path / "c.mcap"), "-o", str(tmp_path / "v.rrd")])
+    assert res.exit_code == 0 and "loops" in res.stdout
+    res = runner.invoke(app, ["view", str(tmp_path / "missing.mcap")])
+    assert res.exit_code != 0 and "no such recording" in res.stderr
+    res = runner.invoke(app, ["view", str(tmp_path / "gap.json")])
+    assert res.exit_code != 0 and "--recording" in res.stderr
+
+
+def test_diagnosis_view(tmp_path):
+    runner = CliRunner()
+    run = lambda *a: runner.invoke(app, [str(x) for x in a])  # noqa: E731
+    assert run("scenario", "--seed", 4, "-o", tmp_path / "r.mcap", "--truth", tmp_path / "t.json", "-q").exit_code == 0
+    assert run("identify", tmp_path / "r.mcap", "-o", tmp_path / "p.json", "-q").exit_code == 0
+    assert run("diagnose", tmp_path / "r.mcap", "--params", tmp_path / "p.json", "-o", tmp_path / "g.json",
+               "--augmented", tmp_path / "a.json", "-q").exit_code == 0
+    res = run("view", tmp_path / "g.json", "--recording", tmp_path / "r.mcap", "--params", tmp_path / "p.json",
+              "--augmented", tmp_path / "a.json", "-o", tmp_path / "g.rrd")
+    assert res.exit_code == 0, res.output
+    back = read_back(tmp_path / "g.rrd")
+    assert "/diagnosis/hold_x/residual" in back and "/diagnosis/hold_x/residual_augmented" in back
+    assert any(p.startswith("/diagnosis/hold_x/segments/hold") for p in back)
+    cl = np.array(back["/diagnosis/hold_x/residual"]["values"]["Scalars:scalars"])
+    au = np.array(back["/diagnosis/hold_x/residual_augmented"]["values"]["Scalars:scalars"])
+    assert np.sqrt(np.nanmean(au**2)) < np.sqrt(np.nanmean(cl**2))  # the diagnosed creep closes the gap
+
+
+@pytest.mark.skipif(shutil.which("Xvfb") is None, reason="needs Debian's xvfb and mesa-vulkan-drivers")
+def test_viewer_screenshot_headless(tmp_path, ideal_rec):
+    from rerun.experimental import ViewerClient
+
+    build_rrd(tmp_path / "c.rrd", ideal_rec, name="char")
+    display = ":97"
+    xvfb = subprocess.Popen(["Xvfb", display, "-screen", "0", "1600x1000x24"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    env = dict(os.environ, DISPLAY=display, WGPU_BACKEND="vulkan")
+    viewer = None
+    try:
+        time.sleep(1.0)
+        exe = str(Path(sys.executable).with_name("rerun"))
+        viewer = subprocess.Popen([exe, "--bind", "127.0.0.1", str(tmp_path / "c.rrd")], env=env,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        png = tmp_path / "shot.png"
+        deadline = time.time() + 60
+        while time.time() < deadline:
+            try:
+                ViewerClient("rerun+http://127.0.0.1:9876/proxy").save_screenshot(str(png))
+                if png.exists() and png.stat().st_size > 0:
+                    break
+            except Exception:
+                time.sleep(2.0)
+        if not png.exists():
+            pytest.skip("the viewer did not come up headless on this machine")
+        from PIL import Image
+
+        shutil.copy(png, Path(os.environ.get("MBWPIPE_SCREENSHOT", tmp_path / "copy.png")))
+        img = np.asarray(Image.open(png).convert("L"), dtype=float)
+        # the loops tab opens first: a 3 x 3 grid of panels below the tab bars, each with a drawn loop
+        h, w = img.shape
+        body = img[int(0.12 * h):, :]
+        for rows in np.array_split(body, 3, axis=0):
+            for cell in np.array_split(rows, 3, axis=1):
+                assert cell.max() - np.median(cell) > 60, "a loop panel is blank"
+    finally:
+        if viewer is not None:
+            viewer.terminate()
+        xvfb.terminate()
