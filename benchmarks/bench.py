@@ -101,7 +101,7 @@ def bench_identify(tmp: Path) -> None:
     path = tmp / "char.mcap"
     write_recording(path, characterize(load_rig("pt230_94")))
     exe = str(Path(sys.executable).with_name("mbwpipe"))
-    run = lambda *a: subprocess.run([exe, *a], check=True, capture_output=True)  # noqa: E731
+    run = lambda *a: subprocess.run([exe, *a], check=True, capture_output=True)
     run("identify", str(path), "-o", str(tmp / "p.json"), "-q")  # warm the kernel cache
     walls, bases = [], []
     for _ in range(3):

@@ -9,9 +9,9 @@ Python API (the command line is a thin layer over it)::
 
 __version__ = "0.1.0"
 
-from .model import BoucWenParams, simulate, simulate_state  # noqa: E402
-from .formats.params import load_params, save_params  # noqa: E402
-from .formats.recording import Experiment, Recording, read_recording, write_recording  # noqa: E402
+from .formats.params import load_params, save_params
+from .formats.recording import Experiment, Recording, read_recording, write_recording
+from .model import BoucWenParams, simulate, simulate_state
 
 __all__ = [
     "BoucWenParams",

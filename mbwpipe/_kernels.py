@@ -42,8 +42,8 @@ Conventions (also in the README):
 from __future__ import annotations
 
 import hashlib
-import math
 import importlib.util
+import math
 import os
 import sys
 import tempfile

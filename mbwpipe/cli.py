@@ -131,7 +131,6 @@ def characterize(
 ) -> None:
     """Run the characterisation protocol on a simulated rig and write a recording."""
     from .characterize import characterize as run
-    from .formats.recording import write_recording
     from .formats.rig import load_rig
 
     config = load_rig(rig)
@@ -163,7 +162,6 @@ def ingest(
 ) -> None:
     """Convert lab exports into a recording."""
     from .formats.lab import LabOptions
-    from .formats.recording import write_recording
     from .ingest import ingest as run
 
     mapping = {}
@@ -386,11 +384,11 @@ def scenario(
     output: Annotated[Path, typer.Option("--output", "-o", help="Recording to write (.mcap), effect withheld.")],
     truth: Annotated[Path, typer.Option("--truth", help="Sealed truth to write (.json), for a scorer only.")],
     suite: Annotated[str, typer.Option("--suite", help="Protocol suite.")] = "standard",
+    rrd: Rrd = None,
     quiet: Quiet = False,
 ) -> None:
     """Draw a blind-test rig scenario from a seed: the recording and, apart, its sealed truth."""
     from ._io import atomic_output, to_json
-    from .formats.recording import write_recording
     from .scenario import draw, record
 
     if output.resolve() == truth.resolve():
@@ -398,7 +396,7 @@ def scenario(
     sc = draw(seed)
     rec = record(sc, suite=suite)
     with atomic_output(truth) as fh:
-        write_recording(output, rec)
+        _write_with_rrd(output, rrd, rec)
         fh.write(to_json(sc.truth()).encode())
     typer.echo(f"{output}: scenario {seed}, {len(rec.experiments)} experiments (truth sealed in {truth})")
 

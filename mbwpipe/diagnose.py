@@ -360,7 +360,6 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
     records = [r for r in records if r.excited or r.t[-1] - r.t[0] > 1.0]
     if not records:
         raise InputError("no record to diagnose: nothing moves and nothing lasts")
-    n = rec.n_outputs
     sigma = noise_floor(records)
     say("where: residual by segment, rate and band")
     where = _localise(records, rec, sigma)

@@ -42,11 +42,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ._kernels import path_kernel
+from ._lsq import LMResult, levenberg_marquardt
 from .errors import IdentificationError, InputError
 from .formats.recording import Experiment, Recording, excited_inputs
-from ._kernels import path_kernel
 from .model import BoucWenParams, simulate, simulate_state
-from ._lsq import LMResult, levenberg_marquardt
 from .paths import decimate_path, external_loops
 
 FloatArray = NDArray[np.float64]
@@ -302,7 +302,7 @@ def _fit_direct(j: int, data: Sequence[_Data], rec: Recording, opts: IdentifyOpt
     tried = []
     best = None
     for attempt, x0 in enumerate((start, start * np.array([1.0, 1.0, 0.5, 0.0]), start * np.array([1.3, 1.6, 1.0, 0.5]))):
-        fun = lambda th: _residual(_siso(th, ins, outs), sisodata, w, opts.offsets)  # noqa: E731
+        fun = lambda th: _residual(_siso(th, ins, outs), sisodata, w, opts.offsets)
         res = _fit(fun, np.asarray(x0, dtype=float), np.arange(4), opts.max_nfev)
         rms = float(np.sqrt(np.mean(res.fun**2))) * scale
         tried.append({"start": [float(v) for v in x0], "converged": res.converged, "rms_um": rms})
@@ -420,7 +420,7 @@ def _linear_start(data: Sequence[_Data], rec: Recording) -> BoucWenParams:
 def _fit_joint(start: BoucWenParams, data: Sequence[_Data], opts: IdentifyOptions, w: FloatArray,
                stages: list[dict[str, Any]]) -> tuple[BoucWenParams, FloatArray]:
     layout = _Layout.full(*start.shape)
-    fun = lambda th: _residual(layout.unpack(th, start), data, w, opts.offsets)  # noqa: E731
+    fun = lambda th: _residual(layout.unpack(th, start), data, w, opts.offsets)
     fields = np.nonzero(layout.mask)[0]
     res = _fit(fun, layout.pack(start), fields, opts.max_nfev)
     if not res.converged or not np.all(np.isfinite(res.x)) or np.all(res.fun == _PENALTY):

@@ -30,10 +30,10 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import InputError
-from .effects import FACTORIES
-from .formats.rig import RigConfig
 from ._filters import first_order
+from .effects import FACTORIES
+from .errors import InputError
+from .formats.rig import RigConfig
 from .model import simulate
 
 FloatArray = NDArray[np.float64]

@@ -14,8 +14,11 @@ Entity layout (timeline ``time``: seconds from each experiment's start):
 - ``/scans/<experiment>/measured`` and ``.../reference``: X-Y traces (the
   first two outputs, µm) of runs with two moving reference axes (the
   Lissajous scan);
-- diagnosis (with ``--diagnosis``): ``/diagnosis/<experiment>/residual``
-  (classical model), ``/diagnosis/<experiment>/residual_augmented``, and
+- diagnosis (with ``--diagnosis``): ``/diagnosis/<experiment>/fit/measured``,
+  ``.../fit/classical`` and ``.../fit/augmented`` (model against measurement
+  before and after the diagnosed effect is added, offsets removed),
+  ``/diagnosis/<experiment>/residual`` (classical model),
+  ``/diagnosis/<experiment>/residual_augmented``, and
   ``/diagnosis/<experiment>/segments/<class>`` (the classical residual where
   the segment class holds, NaN elsewhere: the localised segments).
 
@@ -121,12 +124,17 @@ def build_rrd(path: str | os.PathLike[str], recording: Recording, *, name: str =
                 base = f"/diagnosis/{ename}"
                 step = max(1, d["t"].size // MAX_LOOP_POINTS)  # a view: thin long records
                 t = d["t"][::step]
-                d = {"residual": d["residual"][::step], "residual_augmented": d["residual_augmented"][::step],
-                     "segments": {c: m[::step] for c, m in d["segments"].items()}}
+                d = {k: (v[::step] if k != "segments" else {c: m[::step] for c, m in v.items()})
+                     for k, v in d.items() if k != "t"}
+                _series(rec, f"{base}/fit/measured", t, d["measured"], [f"{x} measured (µm)" for x in outs])
+                _series(rec, f"{base}/fit/classical", t, d["model"], [f"{x} classical model (µm)" for x in outs])
+                _series(rec, f"{base}/fit/augmented", t, d["model_augmented"],
+                        [f"{x} augmented model (µm)" for x in outs])
                 _series(rec, f"{base}/residual", t, d["residual"], [f"{x} classical (µm)" for x in outs])
                 _series(rec, f"{base}/residual_augmented", t, d["residual_augmented"],
                         [f"{x} augmented (µm)" for x in outs])
-                group = [rrb.TimeSeriesView(origin=f"{base}/residual", name=f"{ename}: residual, classical"),
+                group = [rrb.TimeSeriesView(origin=f"{base}/fit", name=f"{ename}: measured and models (µm)"),
+                         rrb.TimeSeriesView(origin=f"{base}/residual", name=f"{ename}: residual, classical"),
                          rrb.TimeSeriesView(origin=f"{base}/residual_augmented", name=f"{ename}: residual, augmented")]
                 for cls, mask in d["segments"].items():
                     ent = f"{base}/segments/{cls.replace(' ', '_')}"
@@ -149,12 +157,15 @@ def diagnosis_series(recording: Recording, params: Any, augmented: Any, effects:
     out = {}
     for r in _records(recording, params):
         e: Experiment = recording.experiment(r.name)
-        res = e.Y - simulate(params, e.U)
-        res -= res.mean(axis=0)
-        res_a = e.Y - simulate_augmented(augmented, effects, e.t, e.U)
-        res_a -= res_a.mean(axis=0)
+        model = simulate(params, e.U)
+        model_a = simulate_augmented(augmented, effects, e.t, e.U)
+        res = e.Y - model
+        off = res.mean(axis=0)
+        res_a = e.Y - model_a
+        off_a = res_a.mean(axis=0)
         j = r.excited[0] if len(r.excited) == 1 else None
-        out[r.name] = {"t": e.t, "residual": res, "residual_augmented": res_a, "segments": _segment_masks(r, j)}
+        out[r.name] = {"t": e.t, "residual": res - off, "residual_augmented": res_a - off_a, "measured": e.Y,
+                       "model": model + off, "model_augmented": model_a + off_a, "segments": _segment_masks(r, j)}
     return out
 
 

@@ -130,7 +130,7 @@ def test_blind_trial_reads_truth_only_after_diagnosis():
 
 def test_cli_diagnose_and_blind(tmp_path):
     runner = CliRunner()
-    run = lambda *a: runner.invoke(app, [str(x) for x in a])  # noqa: E731
+    run = lambda *a: runner.invoke(app, [str(x) for x in a])
     assert run("scenario", "--seed", 4, "-o", tmp_path / "r.mcap", "--truth", tmp_path / "t.json", "-q").exit_code == 0
     assert run("identify", tmp_path / "r.mcap", "-o", tmp_path / "p.json", "-q").exit_code == 0
     res = run("diagnose", tmp_path / "r.mcap", "--params", tmp_path / "p.json", "-o", tmp_path / "gap.json",
@@ -166,7 +166,7 @@ def test_augmented_compensator_beats_the_classical_on_the_realistic_rig():
     for axis in ("x", "y", "z"):
         assert m["after"]["augmented"]["hysteresis"][axis]["ratio_pct"] < \
             0.7 * m["after"]["bouc-wen"]["hysteresis"][axis]["ratio_pct"]
-    worst = lambda c: max(v["ratio_pct"] for v in m["after"][c]["coupling"].values())  # noqa: E731
+    worst = lambda c: max(v["ratio_pct"] for v in m["after"][c]["coupling"].values())
     assert worst("augmented") < worst("bouc-wen")
     lis = m["tracking"]["lissajous"]
     for axis in ("x", "y"):

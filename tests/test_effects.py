@@ -69,7 +69,7 @@ def test_mode_rings_at_its_frequency_after_a_fast_apex():
     ideal = run_suite(IDEAL, ("fast40_x",))["fast40_x"]
     r = e.Y[:, 0] - ideal.Y[:, 0]
     # third apex of the 40 Hz triangle at t = 2.25 periods; look at the following 10 ms
-    i0 = int(round(2.25 / 40 * 1e4))
+    i0 = round(2.25 / 40 * 1e4)
     seg = r[i0 + 5:i0 + 105]
     seg = seg - np.polyval(np.polyfit(np.arange(seg.size), seg, 1), np.arange(seg.size))
     crossings = np.count_nonzero(np.diff(np.sign(seg)) != 0)

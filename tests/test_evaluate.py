@@ -6,12 +6,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mbwpipe.characterize import characterize
 from mbwpipe.compensate import CompensateOptions, run_log
 from mbwpipe.errors import InputError
 from mbwpipe.evaluate import PAPER_TABLE_I, evaluate, loop_stats
 from mbwpipe.formats.recording import Experiment, Recording
-from mbwpipe.identify import identify
 from mbwpipe.ingest import ingest
 from mbwpipe.protocols import triangle
 from mbwpipe.references import builtin

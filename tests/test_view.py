@@ -15,12 +15,12 @@ import pytest
 from typer.testing import CliRunner
 
 rr = pytest.importorskip("rerun")
-from rerun.chunk import RrdReader  # noqa: E402
+from rerun.chunk import RrdReader
 
-from mbwpipe.cli import app  # noqa: E402
-from mbwpipe.compensate import CompensateOptions, run_log  # noqa: E402
-from mbwpipe.references import builtin  # noqa: E402
-from mbwpipe.view import build_rrd  # noqa: E402
+from mbwpipe.cli import app
+from mbwpipe.compensate import CompensateOptions, run_log
+from mbwpipe.references import builtin
+from mbwpipe.view import build_rrd
 
 
 def read_back(path):
@@ -83,7 +83,7 @@ def test_cli_view_and_rrd_options(tmp_path):
 
 def test_diagnosis_view(tmp_path):
     runner = CliRunner()
-    run = lambda *a: runner.invoke(app, [str(x) for x in a])  # noqa: E731
+    run = lambda *a: runner.invoke(app, [str(x) for x in a])
     assert run("scenario", "--seed", 4, "-o", tmp_path / "r.mcap", "--truth", tmp_path / "t.json", "-q").exit_code == 0
     assert run("identify", tmp_path / "r.mcap", "-o", tmp_path / "p.json", "-q").exit_code == 0
     assert run("diagnose", tmp_path / "r.mcap", "--params", tmp_path / "p.json", "-o", tmp_path / "g.json",
@@ -93,6 +93,8 @@ def test_diagnosis_view(tmp_path):
     assert res.exit_code == 0, res.output
     back = read_back(tmp_path / "g.rrd")
     assert "/diagnosis/hold_x/residual" in back and "/diagnosis/hold_x/residual_augmented" in back
+    assert {"/diagnosis/hold_x/fit/measured", "/diagnosis/hold_x/fit/classical", "/diagnosis/hold_x/fit/augmented"} \
+        <= set(back)
     assert any(p.startswith("/diagnosis/hold_x/segments/hold") for p in back)
     cl = np.array(back["/diagnosis/hold_x/residual"]["values"]["Scalars:scalars"])
     au = np.array(back["/diagnosis/hold_x/residual_augmented"]["values"]["Scalars:scalars"])
