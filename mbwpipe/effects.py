@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 
 from . import _filters
 from .errors import InputError
-from .formats.rig import RigConfig
+from .formats.rig import RigConfig, per_channel
 
 FloatArray = NDArray[np.float64]
 REFERENCE_V = 200.0
@@ -66,13 +66,7 @@ def _axes(table: Mapping[str, Any], config: RigConfig) -> tuple[int, ...]:
 
 
 def _per_axis(table: Mapping[str, Any], key: str, default: float, count: int) -> FloatArray:
-    value = table.get(key, default)
-    arr = np.array(value, dtype=np.float64).reshape(-1)
-    if arr.size == 1:
-        arr = np.full(count, float(arr[0]))
-    if arr.shape != (count,) or not np.all(np.isfinite(arr)):
-        raise InputError(f"effect {table['type']}: {key} must be one number or one per axis ({count})")
-    return arr
+    return per_channel(table.get(key, default), count, f"effect {table['type']}: {key} (one per axis)")
 
 
 def _check_keys(table: Mapping[str, Any], allowed: set[str]) -> None:

@@ -91,7 +91,8 @@ def builtin_rigs() -> list[str]:
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
-def _per_channel(value: Any, count: int, what: str) -> FloatArray:
+def per_channel(value: Any, count: int, what: str) -> FloatArray:
+    """One number per channel from one number or ``count`` numbers; InputError naming ``what`` otherwise."""
     arr = np.array(value, dtype=np.float64).reshape(-1)
     if arr.size == 1:
         arr = np.full(count, float(arr[0]))
@@ -114,10 +115,10 @@ def parse_rig(text: str, *, origin: str = "<rig>") -> RigConfig:
         k, n = params.n_inputs, params.n_outputs
         amp = doc.get("amplifier", {})
         sensor = doc.get("sensor", {})
-        limit = _per_channel(amp.get("limit_v", 250.0), k, "amplifier.limit_v")
+        limit = per_channel(amp.get("limit_v", 250.0), k, "amplifier.limit_v")
         if np.any(limit <= 0):
             raise InputError("amplifier.limit_v must be positive")
-        noise = _per_channel(sensor.get("noise_rms_um", 0.0), n, "sensor.noise_rms_um")
+        noise = per_channel(sensor.get("noise_rms_um", 0.0), n, "sensor.noise_rms_um")
         if np.any(noise < 0):
             raise InputError("sensor.noise_rms_um must be >= 0")
         bandwidth = float(sensor.get("bandwidth_hz", 0.0))
