@@ -87,10 +87,12 @@ def _order_limits() -> list[float]:
         p += 1
 
 
-def _block(n: int, m: int, frac: str, sign: str, src: str, dst: str, ind: str) -> list[str]:
+def _block(n: int, m: int, frac: str, sign: str, src: str, dst: str, ind: str, *, compact: bool = False) -> list[str]:
     """Lines of one exact affine step over a fraction ``frac`` of dU.
 
     Reads state ``{src}{i}`` and signs ``{sign}{j}``, writes ``{dst}{i}``.
+    ``compact``: the Horner recursion as a run-time loop (same numbers,
+    shorter code: for the rare sign-change paths, which compile faster).
     """
     L: list[str] = []
     for j in range(m):
@@ -110,6 +112,21 @@ def _block(n: int, m: int, frac: str, sign: str, src: str, dst: str, ind: str) -
     # take the smallest p whose remainder is below TAYLOR_TOL; the Horner
     # recursion v <- r - M v / (l + 1), l = p-1 .. 1, is unrolled per order.
     limits = _order_limits()
+    if compact:
+        L.append(f"p = {len(limits) + 1}")
+        for p in range(len(limits), 0, -1):
+            L.append(f"if ep <= {limits[p - 1]!r}:")
+            L.append(f"    p = {p}")
+        L.append("for l in range(p - 1, 0, -1):")
+        L.append("    c = 1.0 / (l + 1)")
+        for i in range(n):
+            terms = " + ".join(f"M{i}_{j} * v{j}" for j in range(m))
+            L.append(f"    w{i} = r{i} - c * ({terms})")
+        for i in range(n):
+            L.append(f"    v{i} = w{i}")
+        for i in range(n):
+            L.append(f"{dst}{i} = {src}{i} + v{i}")
+        return [ind + x for x in L]
     for p in range(1, len(limits) + 2):
         head = "if" if p == 1 else "elif"
         L.append(f"{head} ep <= {limits[p - 1]!r}:" if p <= len(limits) else "else:")
@@ -141,6 +158,102 @@ def _constants(n: int, k: int, m: int) -> list[str]:
     return L
 
 
+
+PHI_SERIES_MAX = 0.5  # |x| below which phi_1, phi_2 come from their Taylor series
+
+
+def _phi_limits() -> list[float]:
+    """Largest |x| for which K series terms give phi_1(x) to 1e-17, K = 1, 2, ..."""
+    out = []
+    K = 1
+    while True:
+        lim = (1e-17 * math.factorial(K + 1)) ** (1.0 / K)
+        out.append(lim)
+        if lim >= PHI_SERIES_MAX:
+            return out
+        K += 1
+
+
+def _phi_lines(ind: str) -> list[str]:
+    """Lines setting zp1 = (1 - e^-zx)/zx and zp2 = (zx - 1 + e^-zx)/zx^2 from zx.
+
+    Series with the fewest terms K that reach 1e-17 for |zx| (a run-time
+    Horner loop keeps the generated code short), exponentials beyond.
+    """
+    limits = _phi_limits()
+    inv = ", ".join(repr(1.0 / math.factorial(q)) for q in range(len(limits) + 3))
+    L = [f"{ind}zax = abs(zx)"]
+    L.append(f"{ind}if zax <= {limits[-1]!r}:")
+    L.append(f"{ind}    zK = {len(limits)}")
+    for K, lim in enumerate(limits[:-1], start=1):
+        L.append(f"{ind}    {'if' if K == 1 else 'elif'} zax <= {lim!r}:")
+        L.append(f"{ind}        zK = {K}")
+    L.append(f"{ind}    zc1 = ({inv},)[zK]")
+    L.append(f"{ind}    zc2 = ({inv},)[zK + 1]")
+    L.append(f"{ind}    zp1 = zc1")
+    L.append(f"{ind}    zp2 = zc2")
+    L.append(f"{ind}    for zk in range(zK - 2, -1, -1):")
+    L.append(f"{ind}        zc1 = zc1 * (zk + 2)")
+    L.append(f"{ind}        zc2 = zc2 * (zk + 3)")
+    L.append(f"{ind}        zp1 = zc1 - zx * zp1")
+    L.append(f"{ind}        zp2 = zc2 - zx * zp2")
+    L.append(f"{ind}else:")
+    L.append(f"{ind}    zem = math.expm1(-zx)")
+    L.append(f"{ind}    zp1 = -zem / zx")
+    L.append(f"{ind}    zp2 = (zx + zem) / (zx * zx)")
+    return L
+
+
+def _single(n: int, k: int, m: int, j: int, ind: str) -> list[str]:
+    """Lines of one sample step when input j alone moves (``du{j}`` != 0, the others 0).
+
+    Only h_j is fed back, so the step is solved in closed form: with x = M_jj
+    over the fraction and phi_1, phi_2 the exponential functions,
+    h_i += A_ij dU - M_ij (A_jj dU phi_2(x) + h_j phi_1(x)) for every i.  A
+    sign change of h_j is located exactly (log1p of the linear estimate)
+    and the step finished with the new sign.
+    """
+    L: list[str] = [f"{ind}zd = du{j}", f"{ind}zad = abs(zd)"]
+    if j >= m:  # no fed-back state of this input: the state moves linearly
+        for i in range(n):
+            L.append(f"{ind}h{i} = h{i} + A{i}_{j} * zd")
+        return L
+
+    def update(frac: str, ind2: str) -> list[str]:
+        out = [f"{ind2}zx = (B{j}_{j} * zad + G{j}_{j} * zsg * zd) * {frac}"]
+        out += _phi_lines(ind2)
+        out.append(f"{ind2}zI = A{j}_{j} * zd * {frac} * zp2 + h{j} * zp1")
+        for i in range(n):
+            out.append(f"{ind2}zn{i} = h{i} + (A{i}_{j} * zd - (B{i}_{j} * zad + G{i}_{j} * zsg * zd) * zI) * {frac}")
+        return out
+
+    L.append(f"{ind}zsg = 1.0 if h{j} >= 0.0 else -1.0")
+    L.append(f"{ind}zrem = 1.0")
+    L.append(f"{ind}for zit in range(4):")
+    ind2 = ind + "    "
+    L += update("zrem", ind2)
+    L.append(f"{ind2}if zsg * zn{j} < 0.0 and zit < 3:")
+    ind3 = ind2 + "    "
+    # h_j(s) = h* + (h_j - h*) exp(-x s) crosses 0 at s = log1p(y) / x, y = -h_j x / (A_jj dU)
+    L.append(f"{ind3}zr = -h{j} / (A{j}_{j} * zd * zrem)")
+    L.append(f"{ind3}zy = zr * zx")
+    L.append(f"{ind3}zg = 1.0 - 0.5 * zy if abs(zy) < 1e-8 else (math.log1p(zy) / zy if zy > -1.0 else 1.0)")
+    L.append(f"{ind3}zs = min(max(zr * zg, 0.0), 1.0) * zrem")
+    L += update("zs", ind3)
+    for i in range(n):
+        L.append(f"{ind3}h{i} = zn{i}")
+    L.append(f"{ind3}h{j} = 0.0")
+    L.append(f"{ind3}zsg = -zsg")
+    L.append(f"{ind3}zrem = zrem - zs")
+    L.append(f"{ind3}if zrem <= 0.0:")
+    L.append(f"{ind3}    break")
+    L.append(f"{ind2}else:")
+    for i in range(n):
+        L.append(f"{ind3}h{i} = zn{i}")
+    L.append(f"{ind3}break")
+    return L
+
+
 def _step(n: int, k: int, m: int, ind: str) -> list[str]:
     """Lines of one sample step: reads ``du{j}`` (V), updates ``h{i}`` (µm) in place.
 
@@ -151,7 +264,11 @@ def _step(n: int, k: int, m: int, ind: str) -> list[str]:
     L.append(f"{ind}if not s1 < 1e300:")
     L.append(f"{ind}    bad = True")
     L.append(f"{ind}    s1 = 0.0")
-    L.append(f"{ind}if s1 > 0.0:")
+    # one input alone moving (the paper's protocol): closed form
+    for j in range(k):
+        L.append(f"{ind}{'if' if j == 0 else 'elif'} s1 > 0.0 and s1 == abs(du{j}):")
+        L += _single(n, k, m, j, ind + "    ")
+    L.append(f"{ind}elif s1 > 0.0:")
     ind2 = ind + "    "
     L.append(f"{ind2}eps = Lmax * s1")
     L.append(f"{ind2}ns = 1")
@@ -180,7 +297,7 @@ def _step(n: int, k: int, m: int, ind: str) -> list[str]:
     L.append(f"{ind3}rem = 1.0")
     L.append(f"{ind3}for it in range({2 * m + 2}):")
     ind4 = ind3 + "    "
-    L.extend(_block(n, m, "rem", "sg", "h", "c", ind4))
+    L.extend(_block(n, m, "rem", "sg", "h", "c", ind4, compact=True))
     cond = " or ".join(f"sg{j} * c{j} < 0.0" for j in range(m))
     L.append(f"{ind4}if not ({cond}):")
     for i in range(n):
@@ -202,7 +319,7 @@ def _step(n: int, k: int, m: int, ind: str) -> list[str]:
     ind5 = ind4 + "    "
     L.append(f"{ind5}for nw in range(4):")
     ind6 = ind5 + "    "
-    L.extend(_block(n, m, "part", "sg", "h", "x", ind6))
+    L.extend(_block(n, m, "part", "sg", "h", "x", ind6, compact=True))
     for j in range(m):
         L.append(f"{ind6}if jc == {j}:")
         terms = " - ".join(f"(B{j}_{l} * abs(du{l}) + G{j}_{l} * sg{l} * du{l}) * x{l}" for l in range(m))
@@ -211,7 +328,7 @@ def _step(n: int, k: int, m: int, ind: str) -> list[str]:
     L.append(f"{ind6}if slope == 0.0:")
     L.append(f"{ind6}    break")
     L.append(f"{ind6}part = min(max(part - val / slope, 0.0), rem)")
-    L.extend(_block(n, m, "part", "sg", "h", "x", ind5))
+    L.extend(_block(n, m, "part", "sg", "h", "x", ind5, compact=True))
     L.append(f"{ind5}earlier = False")
     L.append(f"{ind5}part2 = part")
     L.append(f"{ind5}jc2 = jc")
@@ -234,7 +351,7 @@ def _step(n: int, k: int, m: int, ind: str) -> list[str]:
         L.append(f"{ind4}    h{j} = 0.0")
     L.append(f"{ind4}rem = rem - part")
     L.append(f"{ind4}if it == {2 * m + 1}:")
-    L.extend(_block(n, m, "rem", "sg", "h", "c", ind4 + "    "))
+    L.extend(_block(n, m, "rem", "sg", "h", "c", ind4 + "    ", compact=True))
     for i in range(n):
         L.append(f"{ind4}    h{i} = c{i}")
     return L

@@ -163,3 +163,19 @@ def test_simulate_rejects_bad_inputs():
         simulate(p, np.zeros((10, 2)))
     with pytest.raises(InputError, match="non-finite"):
         simulate(p, np.array([[0.0], [np.nan]]))
+
+
+def test_single_input_closed_form_matches_ode_with_crossings(ideal_rig):
+    # one input alone moving takes the closed-form path: big steps with sign changes of h, against solve_ivp
+    p = ideal_rig.params
+    for j in range(3):
+        U = np.zeros((5, 3))
+        U[:, j] = [0.0, 200.0, -150.0, 50.0, -30.0]
+        H = simulate_state(p, U)
+        h = np.zeros(3)
+        for q in range(4):
+            du = U[q + 1] - U[q]
+            sol = solve_ivp(lambda s, hh: p.A @ du - p.B @ (np.abs(du) * hh) - p.Gamma @ (du * np.abs(hh)),
+                            (0, 1), h, rtol=1e-12, atol=1e-14, method="DOP853")
+            h = sol.y[:, -1]
+            np.testing.assert_allclose(H[q + 1], h, atol=1e-9)
