@@ -192,7 +192,7 @@ def identify(
     outputs: Annotated[
         str | None, typer.Option("--outputs", help="Identify on these outputs only (comma list).")
     ] = None,
-    decimate: Annotated[float, typer.Option("--decimate", help="Path step of the fit data, V (0: all samples).")] = 1.0,
+    decimate: Annotated[float, typer.Option("--decimate", help="Path step of the fit data, V (0: all samples).")] = 2.0,
     offsets: Annotated[
         bool, typer.Option("--offsets/--no-offsets", help="Treat a constant sensor offset per experiment as nuisance.")
     ] = True,

@@ -85,7 +85,7 @@ class IdentifyOptions:
 
     method: str = "auto"
     experiments: tuple[str, ...] | None = None
-    decimate_v: float = 1.0
+    decimate_v: float = 2.0
     offsets: bool = True
     max_nfev: int = 2000
 
