@@ -8,6 +8,7 @@ from collections.abc import Callable
 import numpy as np
 
 from . import __version__
+from .errors import InputError
 from .formats.recording import Experiment, Recording
 from .formats.rig import RigConfig
 from .protocols import SUITE_VERSION, get_suite
@@ -19,6 +20,8 @@ def experiment_rng(seed: int, name: str) -> np.random.Generator:
 
     Adding or removing an experiment does not change the noise of the others.
     """
+    if int(seed) < 0:
+        raise InputError(f"seed must be >= 0, got {seed}")
     return np.random.default_rng(np.random.SeedSequence([int(seed), zlib.crc32(name.encode())]))
 
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from . import __version__
 from .characterize import characterize
+from .errors import InputError
 from .formats.recording import Recording
 from .formats.rig import load_rig, parse_rig
 
@@ -81,6 +82,8 @@ def _perturbed(text: str, rng: np.random.Generator, rel: float) -> str:
 def draw(seed: int, *, base: str = "pt230_94_noise", perturb: float = 0.03,
          choices: tuple[str, ...] = CHOICES) -> Scenario:
     """The scenario of ``seed``: which effect (or none), on which axes, how strong."""
+    if int(seed) < 0:
+        raise InputError(f"seed must be >= 0, got {seed}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5CE7A210]))
     cfg = load_rig(base)
     text = _perturbed(cfg.text, rng, perturb)

@@ -223,3 +223,10 @@ def test_evaluate_run_log_without_reference(tmp_path):
     res = run("evaluate", tmp_path / "run.mcap", "-o", tmp_path / "m.json")
     assert_clean_error(res, "without its reference")
     assert not (tmp_path / "m.json").exists()
+
+
+def test_negative_seed(tmp_path):
+    assert_clean_error(run("characterize", "--seed", -1, "-o", tmp_path / "c.mcap"), "seed must be >= 0")
+    assert_clean_error(run("scenario", "--seed", -1, "-o", tmp_path / "s.mcap", "--truth", tmp_path / "t.json"),
+                       "seed must be >= 0")
+    assert not list(tmp_path.iterdir())
