@@ -406,9 +406,12 @@ def kernel_source(n: int, k: int) -> str:
     return "\n".join(L) + "\n"
 
 
-def _clamp(var: str, j: int, ind: str) -> list[str]:
-    """Lines clamping ``var`` to ``±lim{j}`` and flagging ``sat``."""
-    return [f"{ind}if {var} > lim{j}:", f"{ind}    {var} = lim{j}", f"{ind}    sat = True",
+def _command(n: int, j: int, out: str, state: str, ind: str) -> list[str]:
+    """Lines of command j, ``{out}{j} = clip(P_j . (r + {state}))`` (Eq. 17-18), flagging ``sat``."""
+    var = f"{out}{j}"
+    terms = " + ".join(f"P{j}_{i} * (r{i}_ + {state}{i})" for i in range(n))
+    return [f"{ind}{var} = {terms}",
+            f"{ind}if {var} > lim{j}:", f"{ind}    {var} = lim{j}", f"{ind}    sat = True",
             f"{ind}elif {var} < -lim{j}:", f"{ind}    {var} = -lim{j}", f"{ind}    sat = True"]
 
 
@@ -454,9 +457,7 @@ def compensator_source(n: int, k: int) -> str:
         L.append(f"{ind}g{i} = 2.0 * h{i} - hp{i} if exact else h{i}")
     L.append(f"{ind}sat = False")
     for j in range(k):
-        terms = " + ".join(f"P{j}_{i} * (r{i}_ + g{i})" for i in range(n))
-        L.append(f"{ind}u{j} = {terms}")
-        L += _clamp(f"u{j}", j, ind)
+        L += _command(n, j, "u", "g", ind)
     L.append(f"{ind}its = maxit if exact else 1")
     L.append(f"{ind}conv = not exact")
     L.append(f"{ind}for fp in range(its):")
@@ -472,9 +473,7 @@ def compensator_source(n: int, k: int) -> str:
     L.append(f"{ind2}sat = False")
     L.append(f"{ind2}diff = 0.0")
     for j in range(k):
-        terms = " + ".join(f"P{j}_{i} * (r{i}_ + h{i})" for i in range(n))
-        L.append(f"{ind2}v{j} = {terms}")
-        L += _clamp(f"v{j}", j, ind2)
+        L += _command(n, j, "v", "h", ind2)
         L.append(f"{ind2}diff = max(diff, abs(v{j} - u{j}))")
         L.append(f"{ind2}u{j} = v{j}")
     L.append(f"{ind2}if diff <= tol:")

@@ -303,13 +303,8 @@ def compensate(
     lim: float | tuple[float, ...] = (limit if limit is not None else
                                       (tuple(config.limit_v) if config is not None else 250.0))
     opts = CompensateOptions(compensator=compensator, loop=loop, limit_v=lim, pinv=pinv,
-                             linear_gain_um_per_v=gains, effects=doc.effects)
-    if on_saturation == "stop":
-        for ref in refs:
-            cmd = feedforward(params, ref.t, ref.R, opts)
-            if cmd.n_saturated:
-                raise InputError(f"reference {ref.name} needs more than the amplifier limits on "
-                                 f"{cmd.n_saturated} samples; lower it or use --on-saturation warn")
+                             linear_gain_um_per_v=gains, effects=doc.effects,
+                             stop_on_saturation=on_saturation == "stop")
     provenance = {"stage": "compensate", "mbwpipe_version": __version__, "params": params_file.name,
                   "params_sha256": sha256_file(params_file), "references": [r.name for r in refs],
                   "compensator": compensator, "loop": loop, "baseline": baseline}

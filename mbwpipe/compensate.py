@@ -36,7 +36,6 @@ from numpy.typing import ArrayLike, NDArray
 from ._kernels import compensator_kernel
 from .errors import InputError
 from .model import BoucWenParams, simulate
-from .protocols import triangle
 
 FloatArray = NDArray[np.float64]
 COMPENSATORS = ("bouc-wen", "augmented", "linear", "inverse-d")
@@ -61,6 +60,8 @@ class CompensateOptions:
         Gains of the ``linear`` baseline per output, µm/V (default: secant gain of the ±200 V loop).
     tol_v : float
         Convergence tolerance of the exact loop, V.
+    stop_on_saturation : bool
+        Raise instead of clamping when the reference needs more than the limits.
     max_iter : int
         Iteration cap of the exact loop per sample.
     """
@@ -68,6 +69,7 @@ class CompensateOptions:
     compensator: str = "bouc-wen"
     loop: str = "exact"
     effects: tuple[dict[str, Any], ...] = ()  # augmented model (diagnose), for compensator "augmented"
+    stop_on_saturation: bool = False  # refuse a reference that needs more than the limits
     limit_v: float | tuple[float, ...] = 250.0
     pinv: bool = False
     linear_gain_um_per_v: tuple[float, ...] | None = None
@@ -118,14 +120,10 @@ def inverse_gain(D: FloatArray, *, pinv: bool = False) -> FloatArray:
 
 def secant_gains(params: BoucWenParams, *, amplitude_v: float = 200.0) -> FloatArray:
     """Per-output gain of the model's ±amplitude loop on its own input, µm/V (direct outputs only)."""
+    from .references import model_strokes
+
     m = min(params.n_outputs, params.n_inputs)
-    t = np.arange(2501) / 1000.0
-    g = np.zeros(m)
-    for j in range(m):
-        U = np.zeros((t.size, params.n_inputs))
-        U[:, j] = triangle(t, amplitude=amplitude_v, frequency_hz=0.4)
-        g[j] = float(np.ptp(simulate(params, U)[:, j])) / (2 * amplitude_v)
-    return g
+    return model_strokes(params, amplitude_v=amplitude_v)[:m] / (2 * amplitude_v)
 
 
 def _limits(opts: CompensateOptions, k: int) -> FloatArray:
@@ -156,9 +154,18 @@ def feedforward(params: BoucWenParams, t: ArrayLike, R: ArrayLike, options: Comp
     Raises
     ------
     InputError
-        Shapes that do not match the model, non-finite references, singular D.
+        Shapes that do not match the model, non-finite references, singular D,
+        or saturation with ``stop_on_saturation``.
     """
     opts = options or CompensateOptions()
+    cmd = _feedforward(params, t, R, opts)
+    if opts.stop_on_saturation and cmd.n_saturated:
+        raise InputError(f"the reference needs more than the amplifier limits on {cmd.n_saturated} samples; "
+                         "lower it or use --on-saturation warn")
+    return cmd
+
+
+def _feedforward(params: BoucWenParams, t: ArrayLike, R: ArrayLike, opts: CompensateOptions) -> Command:
     t_arr = np.ascontiguousarray(t, dtype=np.float64).reshape(-1)
     Ra = np.ascontiguousarray(R, dtype=np.float64)
     n, k = params.shape

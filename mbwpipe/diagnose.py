@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 from . import __version__
 from ._filters import first_order, second_order
 from .errors import InputError
-from .formats.recording import Experiment, Recording, excited_inputs
+from .formats.recording import Recording, excited_inputs
 from .model import BoucWenParams, simulate
 from .paths import turning_points
 
@@ -121,13 +121,6 @@ def _start_mask(U: FloatArray, excited: tuple[int, ...]) -> NDArray[np.bool_]:
     if tp.size:
         keep[: int(tp[0])] = False
     return keep
-
-
-def _thin(e: Experiment, fast: bool) -> slice:
-    if fast:
-        return slice(None)
-    step = max(1, int(round(e.sample_rate_hz / SLOW_RATE_HZ)))
-    return slice(None, None, step)
 
 
 def _records(rec: Recording, params: BoucWenParams) -> list[_Record]:
@@ -219,15 +212,26 @@ def _jacobian(params: BoucWenParams, U: FloatArray) -> FloatArray:
 
 @dataclass
 class _Design:
-    """Per-record projected normal equations for every candidate column block."""
+    """Per held-out unit and output, the projected normal equations of every column.
 
-    names: list[str]  # column names: theta..., then candidate columns
-    blocks: dict[str, list[int]]  # candidate -> column indices
-    G: list[dict[bool, FloatArray]]  # per record, per drift-nuisance flag: X^T P X
-    b: list[dict[bool, FloatArray]]
-    c: list[dict[bool, float]]
+    ``Gi[u][drift][i]`` = X^T P X, ``bi`` = X^T P y, ``ci`` = y^T P y for unit u,
+    output i, with the nuisance (offsets, and drift terms when ``drift``)
+    projected out; the columns are the classical parameters' sensitivities
+    then the candidates' regressors (``blocks``).
+    """
+
+    blocks: dict[str, list[int]]
+    Gi: list[dict[bool, list[FloatArray]]]
+    bi: list[dict[bool, list[FloatArray]]]
+    ci: list[dict[bool, list[float]]]
     rows: list[int]
     n_theta: int
+    modes: list[tuple[float, float]]
+
+    def subset(self, keep: Sequence[int]) -> _Design:
+        """The design restricted to some units (for the inner selection)."""
+        return _Design(self.blocks, [self.Gi[u] for u in keep], [self.bi[u] for u in keep],
+                       [self.ci[u] for u in keep], [self.rows[u] for u in keep], self.n_theta, self.modes)
 
 
 def _nuisance(t: FloatArray, n: int, drift: bool) -> FloatArray:
@@ -394,7 +398,7 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
         "verdict": choice["verdict"],
         "candidates": choice["candidates"],
         "where": where,
-        "heldout": _heldout(design, units, records, rec, choice["chosen"], split_note),
+        "heldout": _heldout(design, units, records, rec, choice["chosen"], split_note, sigma),
         "method": {
             "test": "variable addition with the classical model's parameter sensitivities, leave-one-record-out",
             "accept_fraction": ACCEPT_FRACTION, "second_fraction": SECOND_FRACTION,
@@ -458,27 +462,20 @@ def _build(records: Sequence[_Record], units: Sequence[tuple[int, NDArray[np.boo
             for i, (f0, z) in enumerate(best_mode):
                 cols[:, i] = _mode_columns(r.Ymodel[s][:, [i]], r.t[s], f0, z)[:, 0]
         extra["dynamics"].append(cols)
-    names = [f"theta{c}" for c in range(p)]
+    ncol = p
     blocks: dict[str, list[int]] = {}
     for cand in ("creep", "asymmetry", "dynamics"):
-        blocks[cand] = list(range(len(names), len(names) + n))
-        names += [f"{cand}[{i}]" for i in range(n)]
-    ncol = len(names)
-    G: list[dict[bool, FloatArray]] = []
-    b: list[dict[bool, FloatArray]] = []
-    c: list[dict[bool, float]] = []
-    rows: list[int] = []
+        blocks[cand] = list(range(ncol, ncol + n))
+        ncol += n
     Gi: list[dict[bool, list[FloatArray]]] = []
     bi: list[dict[bool, list[FloatArray]]] = []
     ci: list[dict[bool, list[float]]] = []
+    rows: list[int] = []
     for q, mask in units:
         r, s = records[q], thin[q]
         m = mask[s]
         t = r.t[s][m]
         res = (r.Y[s] - r.Ymodel[s])[m]
-        Gu: dict[bool, FloatArray] = {}
-        bu: dict[bool, FloatArray] = {}
-        cu: dict[bool, float] = {}
         Giu: dict[bool, list[FloatArray]] = {}
         biu: dict[bool, list[FloatArray]] = {}
         ciu: dict[bool, list[float]] = {}
@@ -497,19 +494,12 @@ def _build(records: Sequence[_Record], units: Sequence[tuple[int, NDArray[np.boo
                 Gs.append(Xp.T @ Xp)
                 bs.append(Xp.T @ yp)
                 cs.append(float(yp @ yp))
-            Gu[drift], bu[drift], cu[drift] = sum(Gs), sum(bs), float(sum(cs))
             Giu[drift], biu[drift], ciu[drift] = Gs, bs, cs
-        G.append(Gu)
-        b.append(bu)
-        c.append(cu)
         Gi.append(Giu)
         bi.append(biu)
         ci.append(ciu)
         rows.append(int(m.sum()))
-    d = _Design(names, blocks, G, b, c, rows, p)
-    d.Gi, d.bi, d.ci = Gi, bi, ci  # type: ignore[attr-defined]
-    d.modes = best_mode  # type: ignore[attr-defined]
-    return d
+    return _Design(blocks, Gi, bi, ci, rows, p, best_mode)
 
 
 def _thin_slice(r: _Record) -> slice:
@@ -529,8 +519,8 @@ def _cols(design: _Design, chosen: Sequence[str]) -> list[int]:
 
 
 def _solve(design: _Design, train: Sequence[int], cols: list[int], drift: bool) -> FloatArray:
-    G = sum(design.G[u][drift] for u in train)[np.ix_(cols, cols)]
-    b = sum(design.b[u][drift] for u in train)[cols]
+    G = sum(sum(design.Gi[u][drift]) for u in train)[np.ix_(cols, cols)]
+    b = sum(sum(design.bi[u][drift]) for u in train)[cols]
     d = np.sqrt(np.maximum(np.diag(G), 1e-300))
     Gs = G / np.outer(d, d) + 1e-8 * np.eye(len(cols))
     return np.linalg.solve(Gs, b / d) / d
@@ -539,10 +529,10 @@ def _solve(design: _Design, train: Sequence[int], cols: list[int], drift: bool) 
 def _unit_error(design: _Design, u: int, beta: FloatArray, cols: list[int], drift: bool) -> FloatArray:
     """Per-output weighted squared error of unit u."""
     out = []
-    for i in range(len(design.Gi[u][drift])):  # type: ignore[attr-defined]
-        G = design.Gi[u][drift][i][np.ix_(cols, cols)]  # type: ignore[attr-defined]
-        b = design.bi[u][drift][i][cols]  # type: ignore[attr-defined]
-        c = design.ci[u][drift][i]  # type: ignore[attr-defined]
+    for i in range(len(design.Gi[u][drift])):
+        G = design.Gi[u][drift][i][np.ix_(cols, cols)]
+        b = design.bi[u][drift][i][cols]
+        c = design.ci[u][drift][i]
         out.append(max(c - 2 * float(beta @ b) + float(beta @ G @ beta), 0.0))
     return np.array(out)
 
@@ -623,7 +613,7 @@ def _affected_axes(design: _Design, units: Sequence[tuple[int, NDArray[np.bool_]
 
 
 def _heldout(design: _Design, units: Sequence[tuple[int, NDArray[np.bool_]]], records: Sequence[_Record],
-             rec: Recording, chosen: Sequence[str], split_note: str | None) -> dict[str, Any]:
+             rec: Recording, chosen: Sequence[str], split_note: str | None, sigma: FloatArray) -> dict[str, Any]:
     """Held-out gap: each unit predicted by models fitted (and the effect chosen) without it."""
     n = rec.n_outputs
     before = np.zeros(n)
@@ -633,7 +623,7 @@ def _heldout(design: _Design, units: Sequence[tuple[int, NDArray[np.bool_]]], re
     for u, (q, _) in enumerate(units):
         train = [v for v in range(len(units)) if v != u]
         sub_units = [units[v] for v in train]
-        sub = _SubDesign(design, train)
+        sub = design.subset(train)
         inner = _select(sub, sub_units, {c: True for c in CANDIDATES}) if len(train) > 1 else {"chosen": list(chosen)}
         pick = inner["chosen"]
         cols0 = _cols(design, [])
@@ -646,7 +636,6 @@ def _heldout(design: _Design, units: Sequence[tuple[int, NDArray[np.bool_]]], re
         after += e1
         rows += design.rows[u]
         names.append(records[q].name if split_note is None else f"{records[q].name} (part {len(names) + 1})")
-    sigma = np.array([float(v) for v in _sigma_of(rec, records)])
     rb = np.sqrt(before / max(rows, 1)) * sigma
     ra = np.sqrt(after / max(rows, 1)) * sigma
     rng = np.array([max(float(np.ptp(r.Y[:, i])) for r in records) for i in range(n)])
@@ -668,25 +657,6 @@ def _heldout(design: _Design, units: Sequence[tuple[int, NDArray[np.bool_]]], re
     if split_note:
         out["split"] = split_note
     return out
-
-
-class _SubDesign(_Design):
-    """A view of a design restricted to some units (for the inner selection)."""
-
-    def __init__(self, d: _Design, keep: Sequence[int]) -> None:
-        self.names, self.blocks, self.n_theta = d.names, d.blocks, d.n_theta
-        self.G = [d.G[u] for u in keep]
-        self.b = [d.b[u] for u in keep]
-        self.c = [d.c[u] for u in keep]
-        self.rows = [d.rows[u] for u in keep]
-        self.Gi = [d.Gi[u] for u in keep]  # type: ignore[attr-defined]
-        self.bi = [d.bi[u] for u in keep]  # type: ignore[attr-defined]
-        self.ci = [d.ci[u] for u in keep]  # type: ignore[attr-defined]
-        self.modes = d.modes  # type: ignore[attr-defined]
-
-
-def _sigma_of(rec: Recording, records: Sequence[_Record]) -> FloatArray:
-    return noise_floor(records)
 
 
 def _augmented(design: _Design, units: Sequence[tuple[int, NDArray[np.bool_]]], params: BoucWenParams,
@@ -718,7 +688,7 @@ def _augmented(design: _Design, units: Sequence[tuple[int, NDArray[np.bool_]]], 
         elif cname == "asymmetry":
             effects.append({"type": "asymmetry", "axes": names, "even_fraction": vals})
         elif cname == "dynamics":
-            modes = design.modes  # type: ignore[attr-defined]
+            modes = design.modes
             effects.append({"type": "dynamics", "axes": names, "mode_hz": [modes[i][0] for i in axes],
                             "damping": [modes[i][1] for i in axes], "amplifier_hz": 0.0,
                             "fitted_gain": vals})

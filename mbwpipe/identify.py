@@ -480,7 +480,7 @@ def _sparse_basis(N: FloatArray) -> list[FloatArray]:
 
 
 def _identifiability(params: BoucWenParams, data: Sequence[_Data], w: FloatArray, offsets: bool,
-                     rec: Recording, jac: FloatArray | None = None) -> tuple[dict[str, Any], list[NDArray[np.float64]]]:
+                     rec: Recording, jac: FloatArray | None = None) -> dict[str, Any]:
     """Rank and null directions of the column-normalised Jacobian (``jac`` if given, else central differences)."""
     layout = _Layout.full(*params.shape)
     names = layout.names(rec.inputs, rec.outputs)
@@ -493,13 +493,9 @@ def _identifiability(params: BoucWenParams, data: Sequence[_Data], w: FloatArray
     _, s, Vt = np.linalg.svd(Jn, full_matrices=False)
     rel = s / s[0]
     nulls = []
-    null_vectors = []
     basis = _sparse_basis(Vt[rel < NULL_RTOL] / norms[live])  # in parameter units
     for v in basis:
         terms = [(names[live[c]], float(v[c])) for c in np.flatnonzero(np.abs(v) > 0.05)]
-        full_v = np.zeros(len(names))
-        full_v[live] = v
-        null_vectors.append(full_v)
         desc = " ".join(f"{'+' if c >= 0 else '-'}{abs(c):.3g}*{nm}" for nm, c in terms)
         entry: dict[str, Any] = {"direction": desc, "terms": {nm: c for nm, c in terms}}
         if len(terms) == 2 and {t[0].split("[")[0] for t in terms} == {"D", "A"} and \
@@ -518,7 +514,7 @@ def _identifiability(params: BoucWenParams, data: Sequence[_Data], w: FloatArray
         "undetermined": nulls,
         "threshold": NULL_RTOL,
     }
-    return report, null_vectors
+    return report
 
 
 # --------------------------------------------------------------------------
@@ -612,7 +608,7 @@ def identify(rec: Recording, options: IdentifyOptions | None = None, *,
     method = "staged+joint" if (has_single and joint) else ("joint" if joint else "staged")
     say("identifiability")
     used = _fit_set(data) if joint else _fit_set([d for d in data if len(d.excited) == 1])
-    ident, null_vectors = _identifiability(params, used, scales, opts.offsets, rec, jac)
+    ident = _identifiability(params, used, scales, opts.offsets, rec, jac)
     ident["method"] = method
     ident["split_convention"] = SPLIT_CONVENTION if not joint or any(
         "determined" in u for u in ident["undetermined"]) else "not needed: the data determine every split"

@@ -43,18 +43,23 @@ def _time(duration_s: float, rate_hz: float) -> FloatArray:
     return np.arange(int(round(duration_s * rate_hz)) + 1, dtype=np.float64) / rate_hz
 
 
+def model_strokes(params: BoucWenParams, *, amplitude_v: float = 200.0) -> FloatArray:
+    """Peak-to-peak of each output i, µm, on the model's ±amplitude 0.4 Hz loop of input min(i, k-1)."""
+    t = _time(2.5, 1000.0)
+    out = np.zeros(params.n_outputs)
+    for i in range(params.n_outputs):
+        j = min(i, params.n_inputs - 1)
+        U = np.zeros((t.size, params.n_inputs))
+        U[:, j] = triangle(t, amplitude=amplitude_v, frequency_hz=0.4)
+        out[i] = float(np.ptp(simulate(params, U)[:, i]))
+    return out
+
+
 def triangle_amplitudes(params: BoucWenParams) -> FloatArray:
     """Amplitude per output, µm: the paper's where the outputs are x, y, z, else 20/55 of the stroke."""
     if set(params.outputs) == set(PAPER_AMPLITUDES_UM) and params.n_outputs == 3:
         return np.array([PAPER_AMPLITUDES_UM[o] for o in params.outputs])
-    t = _time(2.5, 1000.0)
-    amp = np.zeros(params.n_outputs)
-    for i in range(params.n_outputs):
-        j = min(i, params.n_inputs - 1)
-        U = np.zeros((t.size, params.n_inputs))
-        U[:, j] = triangle(t, amplitude=200.0, frequency_hz=0.4)
-        amp[i] = 20.0 / 55.0 * float(np.ptp(simulate(params, U)[:, i]))
-    return amp
+    return 20.0 / 55.0 * model_strokes(params)
 
 
 def triangles(params: BoucWenParams, *, rate_hz: float = 1e4, amplitudes_um: FloatArray | None = None,

@@ -172,18 +172,7 @@ def diagnosis_series(recording: Recording, params: Any, augmented: Any, effects:
 def write_rrd(path: str | os.PathLike[str], recording: Recording, *, name: str = "recording",
               diagnosis: dict[str, Any] | None = None) -> dict[str, list[str]]:
     """:func:`build_rrd` to a temporary file renamed onto ``path``: a failure leaves nothing."""
-    import tempfile
-    from pathlib import Path
+    from ._io import atomic_path
 
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        views = build_rrd(tmp, recording, name=name, diagnosis=diagnosis)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return views
+    with atomic_path(path) as tmp:
+        return build_rrd(tmp, recording, name=name, diagnosis=diagnosis)
