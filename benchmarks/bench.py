@@ -4,7 +4,8 @@ Machines are shared and noisy, so nothing here gates CI; each line prints
 the measured value, the baseline and their ratio.  Targets (issue 2):
 
 - simulate the 3x3 model at >= 50 M samples/s on one core (baseline:
-  scipy's solve_ivp on the same ODE);
+  scipy's solve_ivp on the same ODE), into an output buffer; the figure
+  with a freshly allocated output is printed beside it;
 - generate the full standard suite on the realistic rig in < 5 s
   (baseline: the paper suite on the ideal rig);
 - read 1 M samples x 6 channels well under 1 s (baseline: reading the same
@@ -73,9 +74,14 @@ def bench_simulate() -> None:
     solve_ivp(rhs, (0, t[Nb - 1]), np.zeros(3), t_eval=t[:Nb], rtol=1e-8, atol=1e-10, max_step=1e-4)
     base = Nb / (time.perf_counter() - t0)
     simulate(p, cases["paper triangle (1 input)"][:100])
+    out = np.empty((N, 3))
     for label, U in cases.items():
-        rate = N / best_of(lambda U=U: simulate(p, U))
+        # the simulation itself, into an output buffer (simulate(..., out=)), and with a fresh output
+        # array: the second adds the kernel's zero-filling of 48 MB of new pages (about 6-9 ms here)
+        rate = N / best_of(lambda U=U: simulate(p, U, out=out), 7)
         line(f"simulate 3x3, {label}", f"{rate / 1e6:.1f} M/s", f"{base / 1e6:.4f} M/s", rate / base, ">= 50 M/s")
+        rate = N / best_of(lambda U=U: simulate(p, U), 7)
+        line("  ... into a new output array", f"{rate / 1e6:.1f} M/s", f"{base / 1e6:.4f} M/s", rate / base, "")
 
 
 def bench_read(tmp: Path) -> None:

@@ -13,18 +13,28 @@ the fed-back states fixed) the right-hand side is affine,
 ``dh/ds = a - M h`` with ``a = A dU`` and
 ``M = B diag(|dU|) + Gamma diag(dU o sign(h^))``, so one step is solved by the
 Taylor series of the matrix exponential, ``h(1) = h + phi(-M) (a - M h)``,
-truncated where the next term is below 1e-17 of the state (the order adapts
-to the step: 3 matrix-vector products at the paper's 10 kHz rates).  Steps
-whose Lipschitz bound ``eps = max |B|+|Gamma| * sum |dU|`` exceeds
-``EPS_SUBSTEP`` are cut into equal sub-steps, so a 200 V jump in one sample
-is integrated as accurately as a smooth ramp.  When a fed-back state changes
-sign inside a step the step is split at the crossing (found by linear
-interpolation) and finished with the new sign.
+truncated where the remainder is below ``TAYLOR_TOL`` (1e-15) of the state
+(the order adapts to the step: 3 matrix-vector products at the paper's
+10 kHz rates).  ``eps``, a bound on the row-sum norm of ``M`` whatever the
+signs, sets the order; steps with ``eps > EPS_SUBSTEP`` are cut into equal
+sub-steps, so a 200 V jump in one sample is integrated as accurately as a
+smooth ramp.  When one input alone moves (the paper's protocol) only one
+state feeds back and the step has a closed form in the exponential
+functions phi_1, phi_2.  When a fed-back state changes sign inside a step,
+the step is split at the crossing (linear guess, then Newton on the exact
+orthant solution) and finished with the new sign.
 
-Speed comes from specialisation: a kernel is generated per shape (n outputs,
-k inputs) with every matrix entry in a local scalar, compiled by numba and
-cached on disk.  A generic loop version runs about four times slower (the
-short loops cannot be unrolled at run time).
+Speed comes from specialisation and from keeping the hot loops free of
+calls.  Per shape (n outputs, k inputs) a module is generated with every
+matrix entry in a local scalar, compiled by numba and cached on disk; it
+walks the samples in runs of one kind, each in its own tight loop (one
+input moving: closed form; several: one affine block per step), and hands
+the rare samples (sign changes inside a multi-input step, steps needing
+sub-steps, huge single-input steps) to the generic, shape-independent
+:func:`general_step`.  A call inside a hot loop, even on a branch never
+taken, makes the compiler keep the state and matrices in memory (all vector
+registers are caller-saved) and costs about 10 %; a generic loop version of
+the fast path runs about four times slower.
 
 Conventions (also in the README):
 - ``h^`` (paper Sec. III) is ``h`` truncated or zero-padded to length k: with
@@ -41,6 +51,7 @@ Conventions (also in the README):
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.util
 import math
@@ -51,10 +62,13 @@ import threading
 from pathlib import Path
 from types import ModuleType
 
+from numba import njit
+
 KERNEL_VERSION = 1
 EPS_SUBSTEP = 0.05
 TAYLOR_TOL = 1e-15
 MAX_DIM = 12
+MAX_SUBSTEPS = 1e6
 
 _lock = threading.Lock()
 
@@ -69,8 +83,10 @@ def _cache_root() -> Path:
 
 
 # --------------------------------------------------------------------------
-# source generation
+# the generic step: large steps and sign changes (rare), any shape
 # --------------------------------------------------------------------------
+
+_NJIT = {"cache": True, "nogil": True, "error_model": "numpy", "fastmath": {"contract"}}
 
 
 def _order_limits() -> list[float]:
@@ -87,60 +103,218 @@ def _order_limits() -> list[float]:
         p += 1
 
 
-def _block(n: int, m: int, frac: str, sign: str, src: str, dst: str, ind: str, *, compact: bool = False) -> list[str]:
-    """Lines of one exact affine step over a fraction ``frac`` of dU.
+_LIMITS = tuple(_order_limits())
 
-    Reads state ``{src}{i}`` and signs ``{sign}{j}``, writes ``{dst}{i}``.
-    ``compact``: the Horner recursion as a run-time loop (same numbers,
-    shorter code: for the rare sign-change paths, which compile faster).
+
+@njit(**_NJIT)
+def _affine(h, sg, d, a, frac, ep, B, G, M, r, v, w, out):  # pragma: no cover - compiled
+    """``out = h + phi(-M) (a frac - M h)``: the exact step over ``frac`` of ``d`` inside one orthant.
+
+    ``M = (B diag|d| + Gamma diag(d o sg)) frac``; ``ep`` bounds its row-sum
+    norm and fixes the number of Taylor terms (as in the unrolled kernels).
+    """
+    n = h.shape[0]
+    m = sg.shape[0]
+    for i in range(n):
+        acc = a[i] * frac
+        for j in range(m):
+            dj = d[j] * frac
+            M[i, j] = B[i, j] * abs(dj) + G[i, j] * sg[j] * dj
+            acc -= M[i, j] * h[j]
+        r[i] = acc
+        v[i] = acc
+    p = len(_LIMITS) + 1
+    for q in range(len(_LIMITS), 0, -1):
+        if ep <= _LIMITS[q - 1]:
+            p = q
+    for order in range(p - 1, 0, -1):
+        c = 1.0 / (order + 1)
+        for i in range(n):
+            acc = 0.0
+            for j in range(m):
+                acc += M[i, j] * v[j]
+            w[i] = r[i] - c * acc
+        for i in range(n):
+            v[i] = w[i]
+    for i in range(n):
+        out[i] = h[i] + v[i]
+
+
+@njit(**_NJIT)
+def general_step(h, sg, du, A, B, G, work, M):  # pragma: no cover - compiled
+    """One sample step of Eq. 4 along ``du`` (k,) V, any step size: updates ``h`` (n,) µm and ``sg`` (m,).
+
+    Steps whose bound ``eps`` on the row-sum norm of ``M`` exceeds
+    ``EPS_SUBSTEP`` are cut into equal sub-steps.  When a fed-back state
+    would change sign the sub-step is split at the crossing: a linear guess,
+    then Newton on ``h_j(s) = 0`` (``dh/ds = a - M h`` is known exactly in
+    the orthant); if another state turns out to cross before it, that one is
+    refined instead.  ``work`` (7, max(n, k)) and ``M`` (n, m) are scratch.
+    """
+    n = h.shape[0]
+    k = du.shape[0]
+    m = sg.shape[0]
+    a = work[0]
+    d = work[1]
+    r = work[2]
+    v = work[3]
+    w = work[4]
+    c = work[5]
+    x = work[6]
+    eps = 0.0
+    for i in range(n):
+        acc = 0.0
+        for j in range(m):
+            acc += (abs(B[i, j]) + abs(G[i, j])) * abs(du[j])
+        eps = max(eps, acc)
+    ns = 1
+    if eps > EPS_SUBSTEP:
+        # beyond MAX_SUBSTEPS (steps of megavolts) the last order is kept
+        ns = int(math.ceil(min(eps / EPS_SUBSTEP, MAX_SUBSTEPS)))
+        eps = eps / ns
+    fs = 1.0 / ns
+    for i in range(n):
+        acc = 0.0
+        for j in range(k):
+            acc += A[i, j] * du[j]
+        a[i] = acc * fs
+    for j in range(k):
+        d[j] = du[j] * fs
+    for sub in range(ns):
+        rem = 1.0
+        for it in range(2 * m + 2):
+            _affine(h, sg, d, a, rem, eps * rem, B, G, M, r, v, w, c)
+            jc = -1
+            sc = 1.0
+            for j in range(m):
+                if sg[j] * c[j] < 0.0:
+                    tc = h[j] / (h[j] - c[j])
+                    if tc < sc:
+                        sc = tc
+                        jc = j
+            if jc < 0:
+                for i in range(n):
+                    h[i] = c[i]
+                break
+            part = rem * sc
+            for att in range(m + 1):
+                for nw in range(4):
+                    _affine(h, sg, d, a, part, eps * part, B, G, M, r, v, w, x)
+                    slope = a[jc]
+                    for j in range(m):
+                        slope -= (B[jc, j] * abs(d[j]) + G[jc, j] * sg[j] * d[j]) * x[j]
+                    if slope == 0.0:
+                        break
+                    part = min(max(part - x[jc] / slope, 0.0), rem)
+                _affine(h, sg, d, a, part, eps * part, B, G, M, r, v, w, x)
+                jc2 = jc
+                part2 = part
+                earlier = False
+                for j in range(m):
+                    if j != jc and sg[j] * x[j] < 0.0:
+                        tc = part * h[j] / (h[j] - x[j])
+                        if tc < part2:
+                            part2 = tc
+                            jc2 = j
+                        earlier = True
+                if not earlier:
+                    break
+                part = part2
+                jc = jc2
+            for i in range(n):
+                h[i] = x[i]
+            sg[jc] = -sg[jc]
+            h[jc] = 0.0
+            rem = rem - part
+            if it == 2 * m + 1:
+                _affine(h, sg, d, a, rem, eps * rem, B, G, M, r, v, w, c)
+                for i in range(n):
+                    h[i] = c[i]
+
+
+@njit(**_NJIT)
+def step_kind(U, q, du):  # pragma: no cover - compiled
+    """Step from sample q - 1 to q into ``du``: 0 non-finite, 1 still, 2 one input moving, 3 several."""
+    nz = 0
+    for j in range(U.shape[1]):
+        d = U[q, j] - U[q - 1, j]
+        du[j] = d
+        if not abs(d) < 1e300:
+            return 0
+        if d != 0.0:
+            nz += 1
+    return 3 if nz > 1 else (2 if nz == 1 else 1)
+
+
+@njit(**_NJIT)
+def store_sample(D, U, q, h, H, Y):  # pragma: no cover - compiled
+    """Write sample q: the state ``H[q] = h`` (if H has a row per sample) and ``Y[q] = D U[q] - h``."""
+    for i in range(h.shape[0]):
+        if H.shape[0] == U.shape[0]:
+            H[q, i] = h[i]
+        acc = 0.0
+        for j in range(U.shape[1]):
+            acc += D[i, j] * U[q, j]
+        Y[q, i] = acc - h[i]
+
+
+@functools.cache
+def _general_digest() -> str:
+    """Digest of the generic step's source (it is linked into every cached kernel)."""
+    import inspect
+
+    funcs = (_affine, general_step, step_kind, store_sample)
+    src = "".join(inspect.getsource(f.py_func) for f in funcs)
+    src += repr((_LIMITS, EPS_SUBSTEP))
+    return hashlib.sha256(src.encode()).hexdigest()[:12]
+
+
+# --------------------------------------------------------------------------
+# source generation
+# --------------------------------------------------------------------------
+
+
+def _block(n: int, m: int, sign: str, src: str, dst: str, ind: str) -> list[str]:
+    """Lines of one exact affine step over the whole of dU (the fast path).
+
+    Reads state ``{src}{i}``, signs ``{sign}{j}``, the step ``du{j}``, its
+    ``a{i} = (A dU)_i`` and row-norm bound ``eps``; writes ``{dst}{i}``.
     """
     L: list[str] = []
     for j in range(m):
-        L.append(f"d{j} = du{j} * {frac}")
-        L.append(f"e{j} = {sign}{j} * d{j}")
-        L.append(f"ad{j} = abs(d{j})")
+        L.append(f"e{j} = {sign}{j} * du{j}")
+        L.append(f"ad{j} = abs(du{j})")
     for i in range(n):
         for j in range(m):
             L.append(f"M{i}_{j} = B{i}_{j} * ad{j} + G{i}_{j} * e{j}")
     for i in range(n):
         terms = " - ".join(f"M{i}_{j} * {src}{j}" for j in range(m))
-        L.append(f"r{i} = a{i} * {frac} - {terms}" if m else f"r{i} = a{i} * {frac}")
-    for i in range(n):
-        L.append(f"v{i} = r{i}")
-    L.append(f"ep = eps * {frac}")
-    # p terms of phi leave a remainder of about ep**(p+1)/(p+1)! of the state:
-    # take the smallest p whose remainder is below TAYLOR_TOL; the Horner
-    # recursion v <- r - M v / (l + 1), l = p-1 .. 1, is unrolled per order.
+        L.append(f"r{i} = a{i} - {terms}")
+    # p terms of phi leave a remainder of about eps**(p+1)/(p+1)! of the state:
+    # take the smallest p whose remainder is below TAYLOR_TOL.  The Horner
+    # recursion is unrolled per order and rescaled so that each order costs
+    # one chain of fused multiply-subtracts:
+    # y_{p-1} = r/p!, y_l = r/(l+1)! - M y_{l+1}, dst = (src + r) - M y_1.
     limits = _order_limits()
-    if compact:
-        L.append(f"p = {len(limits) + 1}")
-        for p in range(len(limits), 0, -1):
-            L.append(f"if ep <= {limits[p - 1]!r}:")
-            L.append(f"    p = {p}")
-        L.append("for l in range(p - 1, 0, -1):")
-        L.append("    c = 1.0 / (l + 1)")
-        for i in range(n):
-            terms = " + ".join(f"M{i}_{j} * v{j}" for j in range(m))
-            L.append(f"    w{i} = r{i} - c * ({terms})")
-        for i in range(n):
-            L.append(f"    v{i} = w{i}")
-        for i in range(n):
-            L.append(f"{dst}{i} = {src}{i} + v{i}")
-        return [ind + x for x in L]
     for p in range(1, len(limits) + 2):
         head = "if" if p == 1 else "elif"
-        L.append(f"{head} ep <= {limits[p - 1]!r}:" if p <= len(limits) else "else:")
+        L.append(f"{head} eps <= {limits[p - 1]!r}:" if p <= len(limits) else "else:")
         if p == 1:
-            L.append("    pass")
-        for l in range(p - 1, 0, -1):
-            c = 1.0 / (l + 1)
             for i in range(n):
-                terms = " + ".join(f"M{i}_{j} * v{j}" for j in range(m))
-                L.append(f"    w{i} = r{i} - {c!r} * ({terms})")
+                L.append(f"    {dst}{i} = {src}{i} + r{i}")
+            continue
+        for i in range(n):
+            L.append(f"    y{i} = r{i} * {1.0 / math.factorial(p)!r}")
+        for order in range(p - 2, 0, -1):
+            c = 1.0 / math.factorial(order + 1)
             for i in range(n):
-                L.append(f"    v{i} = w{i}")
-    for i in range(n):
-        L.append(f"{dst}{i} = {src}{i} + v{i}")
+                terms = " - ".join(f"M{i}_{j} * y{j}" for j in range(m))
+                L.append(f"    w{i} = r{i} * {c!r} - {terms}")
+            for i in range(n):
+                L.append(f"    y{i} = w{i}")
+        for i in range(n):
+            terms = " - ".join(f"M{i}_{j} * y{j}" for j in range(m))
+            L.append(f"    {dst}{i} = ({src}{i} + r{i}) - {terms}")
     return [ind + x for x in L]
 
 
@@ -151,10 +325,9 @@ def _constants(n: int, k: int, m: int) -> list[str]:
         for i in range(n):
             for j in range(k if name in "DA" else m):
                 L.append(f"    {name}{i}_{j} = {name}[{i}, {j}]")
-    L.append("    Lmax = 0.0")
     for i in range(n):
         for j in range(m):
-            L.append(f"    Lmax = max(Lmax, abs(B{i}_{j}) + abs(G{i}_{j}))")
+            L.append(f"    L{i}_{j} = abs(B{i}_{j}) + abs(G{i}_{j})")
     return L
 
 
@@ -175,234 +348,285 @@ def _phi_limits() -> list[float]:
 
 
 def _phi_lines(ind: str) -> list[str]:
-    """Lines setting zp1 = (1 - e^-zx)/zx and zp2 = (zx - 1 + e^-zx)/zx^2 from zx.
+    """Lines setting zp1 = (1 - e^-zx)/zx and zp2 = (zx - 1 + e^-zx)/zx^2 from zx, |zx| <= PHI_SERIES_MAX.
 
     Series with the fewest terms K that reach 1e-17 for |zx| (a run-time
-    Horner loop keeps the generated code short), exponentials beyond.
+    Horner loop keeps the generated code short).
     """
     limits = _phi_limits()
     inv = ", ".join(repr(1.0 / math.factorial(q)) for q in range(len(limits) + 3))
-    L = [f"{ind}zax = abs(zx)"]
-    L.append(f"{ind}if zax <= {limits[-1]!r}:")
-    L.append(f"{ind}    zK = {len(limits)}")
+    L = [f"{ind}zax = abs(zx)", f"{ind}zK = {len(limits)}"]
     for K, lim in enumerate(limits[:-1], start=1):
-        L.append(f"{ind}    {'if' if K == 1 else 'elif'} zax <= {lim!r}:")
-        L.append(f"{ind}        zK = {K}")
-    L.append(f"{ind}    zc1 = ({inv},)[zK]")
-    L.append(f"{ind}    zc2 = ({inv},)[zK + 1]")
-    L.append(f"{ind}    zp1 = zc1")
-    L.append(f"{ind}    zp2 = zc2")
-    L.append(f"{ind}    for zk in range(zK - 2, -1, -1):")
-    L.append(f"{ind}        zc1 = zc1 * (zk + 2)")
-    L.append(f"{ind}        zc2 = zc2 * (zk + 3)")
-    L.append(f"{ind}        zp1 = zc1 - zx * zp1")
-    L.append(f"{ind}        zp2 = zc2 - zx * zp2")
-    L.append(f"{ind}else:")
-    L.append(f"{ind}    zem = math.expm1(-zx)")
-    L.append(f"{ind}    zp1 = -zem / zx")
-    L.append(f"{ind}    zp2 = (zx + zem) / (zx * zx)")
+        L.append(f"{ind}{'if' if K == 1 else 'elif'} zax <= {lim!r}:")
+        L.append(f"{ind}    zK = {K}")
+    L.append(f"{ind}zc1 = ({inv},)[zK]")
+    L.append(f"{ind}zc2 = ({inv},)[zK + 1]")
+    L.append(f"{ind}zp1 = zc1")
+    L.append(f"{ind}zp2 = zc2")
+    L.append(f"{ind}for zk in range(zK - 2, -1, -1):")
+    L.append(f"{ind}    zc1 = zc1 * (zk + 2)")
+    L.append(f"{ind}    zc2 = zc2 * (zk + 3)")
+    L.append(f"{ind}    zp1 = zc1 - zx * zp1")
+    L.append(f"{ind}    zp2 = zc2 - zx * zp2")
     return L
 
 
 def _single(n: int, k: int, m: int, j: int, ind: str) -> list[str]:
-    """Lines of one sample step when input j alone moves (``du{j}`` != 0, the others 0).
+    """Lines of the fast path when input j alone moves (``du{j}`` != 0, the others 0): the new state ``c{i}`` and ``rare``.
 
-    Only h_j is fed back, so the step is solved in closed form: with x = M_jj
-    over the fraction and phi_1, phi_2 the exponential functions,
-    h_i += A_ij dU - M_ij (A_jj dU phi_2(x) + h_j phi_1(x)) for every i.  A
-    sign change of h_j is located exactly (log1p of the linear estimate)
-    and the step finished with the new sign.
+    Only h_j is fed back, so the step is solved in closed form: with
+    x = M_jj and phi_1, phi_2 the exponential functions,
+    h_i += A_ij dU - M_ij (A_jj dU phi_2(x) + h_j phi_1(x)) for every i.
+    Steps with |x| > PHI_SERIES_MAX or a sign change of h_j set ``rare``
+    (left to :func:`general_step`).
     """
-    L: list[str] = [f"{ind}zd = du{j}", f"{ind}zad = abs(zd)"]
+    L: list[str] = [f"{ind}zd = du{j}"]
     if j >= m:  # no fed-back state of this input: the state moves linearly
-        for i in range(n):
-            L.append(f"{ind}h{i} = h{i} + A{i}_{j} * zd")
+        L += [f"{ind}c{i} = h{i} + A{i}_{j} * zd" for i in range(n)]
+        L.append(f"{ind}rare = False")
         return L
-
-    def update(frac: str, ind2: str) -> list[str]:
-        out = [f"{ind2}zx = (B{j}_{j} * zad + G{j}_{j} * zsg * zd) * {frac}"]
-        out += _phi_lines(ind2)
-        out.append(f"{ind2}zI = A{j}_{j} * zd * {frac} * zp2 + h{j} * zp1")
-        for i in range(n):
-            out.append(f"{ind2}zn{i} = h{i} + (A{i}_{j} * zd - (B{i}_{j} * zad + G{i}_{j} * zsg * zd) * zI) * {frac}")
-        return out
-
-    L.append(f"{ind}zsg = 1.0 if h{j} >= 0.0 else -1.0")
-    L.append(f"{ind}zrem = 1.0")
-    L.append(f"{ind}for zit in range(4):")
+    L.append(f"{ind}zad = abs(zd)")
+    L.append(f"{ind}zx = B{j}_{j} * zad + G{j}_{j} * sg{j} * zd")
+    L.append(f"{ind}if abs(zx) <= {PHI_SERIES_MAX!r}:")
     ind2 = ind + "    "
-    L += update("zrem", ind2)
-    L.append(f"{ind2}if zsg * zn{j} < 0.0 and zit < 3:")
-    ind3 = ind2 + "    "
-    # h_j(s) = h* + (h_j - h*) exp(-x s) crosses 0 at s = log1p(y) / x, y = -h_j x / (A_jj dU)
-    L.append(f"{ind3}zr = -h{j} / (A{j}_{j} * zd * zrem)")
-    L.append(f"{ind3}zy = zr * zx")
-    L.append(f"{ind3}zg = 1.0 - 0.5 * zy if abs(zy) < 1e-8 else (math.log1p(zy) / zy if zy > -1.0 else 1.0)")
-    L.append(f"{ind3}zs = min(max(zr * zg, 0.0), 1.0) * zrem")
-    L += update("zs", ind3)
+    L += _phi_lines(ind2)
+    L.append(f"{ind2}zI = A{j}_{j} * zd * zp2 + h{j} * zp1")
     for i in range(n):
-        L.append(f"{ind3}h{i} = zn{i}")
-    L.append(f"{ind3}h{j} = 0.0")
-    L.append(f"{ind3}zsg = -zsg")
-    L.append(f"{ind3}zrem = zrem - zs")
-    L.append(f"{ind3}if zrem <= 0.0:")
-    L.append(f"{ind3}    break")
-    L.append(f"{ind2}else:")
+        L.append(f"{ind2}c{i} = h{i} + (A{i}_{j} * zd - (B{i}_{j} * zad + G{i}_{j} * sg{j} * zd) * zI)")
+    L.append(f"{ind2}rare = sg{j} * c{j} < 0.0")
+    L.append(f"{ind}else:")
+    L += [f"{ind}    c{i} = h{i}" for i in range(n)]
+    L.append(f"{ind}    rare = True")
+    return L
+
+
+def _resign(m: int, ind: str) -> list[str]:
+    """Lines re-deriving the orthant signs from the state after a single-input step.
+
+    With input j alone moving only h_j feeds back and its sign is watched;
+    the other states may cross zero freely, and their signs must be right
+    when their own inputs move again (invariant ``sg_i h_i >= 0``)."""
+    return [f"{ind}sg{i} = 1.0 if h{i} >= 0.0 else -1.0" for i in range(m)]
+
+
+def _eps(n: int, m: int, ind: str) -> list[str]:
+    """Line setting ``eps``: a bound on the row-sum norm of M whatever the signs (the step's Lipschitz constant)."""
+    rows = [" + ".join(f"L{i}_{j} * abs(du{j})" for j in range(m)) for i in range(n)]
+    return [f"{ind}eps = " + (f"max({', '.join(rows)})" if n > 1 else rows[0])]
+
+
+def _multi(n: int, k: int, m: int, ind: str) -> list[str]:
+    """Lines of the multi-input fast path: the new state ``c{i}`` from one affine block, and ``rare``.
+
+    ``rare`` is set when the block does not do the step: ``eps >
+    EPS_SUBSTEP`` (sub-steps needed) or a fed-back state changing sign
+    inside it; ``c`` is then to be ignored (the state is not touched).
+    """
+    L = _eps(n, m, ind)
     for i in range(n):
-        L.append(f"{ind3}h{i} = zn{i}")
-    L.append(f"{ind3}break")
+        terms = " + ".join(f"A{i}_{j} * du{j}" for j in range(k))
+        L.append(f"{ind}a{i} = {terms}")
+    L.extend(_block(n, m, "sg", "h", "c", ind))
+    cond = " or ".join(f"sg{j} * c{j} < 0.0" for j in range(m))
+    L.append(f"{ind}rare = eps > {EPS_SUBSTEP!r} or {cond}")
+    return L
+
+
+def _rare(n: int, k: int, m: int, ind: str) -> list[str]:
+    """Lines handing the step ``du{j}`` to the generic :func:`general_step` through the work arrays."""
+    L = [f"{ind}xh[{i}] = h{i}" for i in range(n)]
+    L += [f"{ind}xsg[{j}] = sg{j}" for j in range(m)]
+    L += [f"{ind}xdu[{j}] = du{j}" for j in range(k)]
+    L.append(f"{ind}general_step(xh, xsg, xdu, A, B, G, xk, xM)")
+    L += [f"{ind}h{i} = xh[{i}]" for i in range(n)]
+    L += [f"{ind}sg{j} = xsg[{j}]" for j in range(m)]
     return L
 
 
 def _step(n: int, k: int, m: int, ind: str) -> list[str]:
-    """Lines of one sample step: reads ``du{j}`` (V), updates ``h{i}`` (µm) in place.
+    """Lines of one sample step: reads ``du{j}`` (V), updates ``h{i}`` (µm) and ``sg{j}`` in place.
 
-    Sets ``bad = True`` on a non-finite step (the state is then kept).
+    The unrolled fast paths (:func:`_single`, :func:`_multi`), else the
+    generic :func:`general_step`.  Sets ``bad = True`` on a non-finite step
+    (the state is then kept).
     """
     L: list[str] = []
     L.append(ind + "s1 = " + " + ".join(f"abs(du{j})" for j in range(k)))
     L.append(f"{ind}if not s1 < 1e300:")
     L.append(f"{ind}    bad = True")
-    L.append(f"{ind}    s1 = 0.0")
-    # one input alone moving (the paper's protocol): closed form
+    L.append(f"{ind}elif s1 == 0.0:")
+    L.append(f"{ind}    pass")
     for j in range(k):
-        L.append(f"{ind}{'if' if j == 0 else 'elif'} s1 > 0.0 and s1 == abs(du{j}):")
+        L.append(f"{ind}elif s1 == abs(du{j}):")
         L += _single(n, k, m, j, ind + "    ")
-    L.append(f"{ind}elif s1 > 0.0:")
-    ind2 = ind + "    "
-    L.append(f"{ind2}eps = Lmax * s1")
-    L.append(f"{ind2}ns = 1")
-    L.append(f"{ind2}if eps > {EPS_SUBSTEP!r}:")
-    L.append(f"{ind2}    ns = int(math.ceil(eps / {EPS_SUBSTEP!r}))")
-    L.append(f"{ind2}    eps = eps / ns")
-    L.append(f"{ind2}fs = 1.0 / ns")
-    for i in range(n):
-        terms = " + ".join(f"A{i}_{j} * du{j}" for j in range(k))
-        L.append(f"{ind2}a{i} = ({terms}) * fs")
-    for j in range(k):
-        L.append(f"{ind2}du{j} = du{j} * fs")
-    L.append(f"{ind2}for sub in range(ns):")
-    ind3 = ind2 + "    "
-    for j in range(m):
-        L.append(f"{ind3}sg{j} = 1.0 if h{j} >= 0.0 else -1.0")
-    # integrate the remaining fraction of the sub-step; when a fed-back state
-    # would change sign, stop at its crossing, flip its sign, and go on
-    L.extend(_block(n, m, "1.0", "sg", "h", "c", ind3))
-    cond = " or ".join(f"sg{j} * c{j} < 0.0" for j in range(m))
-    L.append(f"{ind3}if not ({cond}):")
-    for i in range(n):
-        L.append(f"{ind3}    h{i} = c{i}")
-    L.append(f"{ind3}else:")
-    ind3 = ind3 + "    "
-    L.append(f"{ind3}rem = 1.0")
-    L.append(f"{ind3}for it in range({2 * m + 2}):")
-    ind4 = ind3 + "    "
-    L.extend(_block(n, m, "rem", "sg", "h", "c", ind4, compact=True))
-    cond = " or ".join(f"sg{j} * c{j} < 0.0" for j in range(m))
-    L.append(f"{ind4}if not ({cond}):")
-    for i in range(n):
-        L.append(f"{ind4}    h{i} = c{i}")
-    L.append(f"{ind4}    break")
-    L.append(f"{ind4}sc = 1.0")
-    L.append(f"{ind4}jc = -1")
-    for j in range(m):
-        L.append(f"{ind4}if sg{j} * c{j} < 0.0:")
-        L.append(f"{ind4}    tc = h{j} / (h{j} - c{j})")
-        L.append(f"{ind4}    if tc < sc:")
-        L.append(f"{ind4}        sc = tc")
-        L.append(f"{ind4}        jc = {j}")
-    # the crossing fraction: linear guess, then Newton on h_jc(part) = 0
-    # (dh/ds = a - M h is known exactly inside the orthant); if another state
-    # turns out to cross before it, that one is refined instead
-    L.append(f"{ind4}part = rem * sc")
-    L.append(f"{ind4}for att in range({m + 1}):")
-    ind5 = ind4 + "    "
-    L.append(f"{ind5}for nw in range(4):")
-    ind6 = ind5 + "    "
-    L.extend(_block(n, m, "part", "sg", "h", "x", ind6, compact=True))
-    for j in range(m):
-        L.append(f"{ind6}if jc == {j}:")
-        terms = " - ".join(f"(B{j}_{l} * abs(du{l}) + G{j}_{l} * sg{l} * du{l}) * x{l}" for l in range(m))
-        L.append(f"{ind6}    slope = a{j} - {terms}")
-        L.append(f"{ind6}    val = x{j}")
-    L.append(f"{ind6}if slope == 0.0:")
-    L.append(f"{ind6}    break")
-    L.append(f"{ind6}part = min(max(part - val / slope, 0.0), rem)")
-    L.extend(_block(n, m, "part", "sg", "h", "x", ind5, compact=True))
-    L.append(f"{ind5}earlier = False")
-    L.append(f"{ind5}part2 = part")
-    L.append(f"{ind5}jc2 = jc")
-    for j in range(m):
-        L.append(f"{ind5}if jc != {j} and sg{j} * x{j} < 0.0:")
-        L.append(f"{ind5}    tc = part * h{j} / (h{j} - x{j})")
-        L.append(f"{ind5}    if tc < part2:")
-        L.append(f"{ind5}        part2 = tc")
-        L.append(f"{ind5}        jc2 = {j}")
-        L.append(f"{ind5}    earlier = True")
-    L.append(f"{ind5}if not earlier:")
-    L.append(f"{ind5}    break")
-    L.append(f"{ind5}part = part2")
-    L.append(f"{ind5}jc = jc2")
-    for i in range(n):
-        L.append(f"{ind4}h{i} = x{i}")
-    for j in range(m):
-        L.append(f"{ind4}if jc == {j}:")
-        L.append(f"{ind4}    sg{j} = -sg{j}")
-        L.append(f"{ind4}    h{j} = 0.0")
-    L.append(f"{ind4}rem = rem - part")
-    L.append(f"{ind4}if it == {2 * m + 1}:")
-    L.extend(_block(n, m, "rem", "sg", "h", "c", ind4 + "    ", compact=True))
-    for i in range(n):
-        L.append(f"{ind4}    h{i} = c{i}")
+        L += _commit(n, k, m, ind + "    ")
+        L += _resign(m, ind + "        ")
+    L.append(f"{ind}else:")
+    L += _multi(n, k, m, ind + "    ")
+    L += _commit(n, k, m, ind + "    ")
     return L
 
 
+def _commit(n: int, k: int, m: int, ind: str) -> list[str]:
+    """Lines taking the fast path's state ``c``, or else doing the step with :func:`general_step`."""
+    L = [f"{ind}if rare:"]
+    L += _rare(n, k, m, ind + "    ")
+    L.append(f"{ind}else:")
+    L += [f"{ind}    h{i} = c{i}" for i in range(n)]
+    return L
+
+
+def _signs(m: int) -> list[str]:
+    """Lines setting the orthant signs ``sg{j}`` of the fed-back states from ``h{j}``.
+
+    The signs are carried from sample to sample and flipped only where a
+    crossing is located (invariant ``sg_j h_j >= 0``), so the affine step's
+    matrix never waits for the state: only the state update itself is on the
+    loop-carried dependency chain."""
+    return [f"    sg{j} = 1.0 if h{j} >= 0.0 else -1.0" for j in range(m)]
+
+
 def _header(n: int, k: int, what: str) -> list[str]:
+    # the generic step is compiled into the kernel: its source digest is part
+    # of the kernel's, so that a change to it recompiles every cached kernel
     return [
         f'"""Generated by mbwpipe._kernels (version {KERNEL_VERSION}): {what} for n={n}, k={k}. Do not edit."""',
+        f"# generic step: {_general_digest()}",
         "import math",
+        "import numpy as np",
         "from numba import njit",
+        "from mbwpipe._kernels import general_step, step_kind, store_sample",
         "",
         "",
     ]
 
 
-_JIT = '@njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})'
-
-
-def kernel_source(n: int, k: int) -> str:
-    """Python source of the specialised path kernel for n outputs, k inputs."""
-    m = min(n, k)
-    L = _header(n, k, "path kernel") + [
-        _JIT,
-        "def path(D, A, B, G, U, hinit, H, Y):",
-        "    N = U.shape[0]",
-        "    wh = H.shape[0] == N",
-        "    bad = False",
+def _work(n: int, k: int, m: int) -> list[str]:
+    """Lines allocating the work arrays of :func:`general_step` once per call."""
+    return [
+        f"    xh = np.empty({n})",
+        f"    xsg = np.empty({m})",
+        f"    xdu = np.empty({k})",
+        f"    xk = np.empty((7, {max(n, k)}))",
+        f"    xM = np.empty(({n}, {m}))",
     ]
+
+
+_JIT = f"@njit(**{_NJIT!r})"
+
+
+def _run_loop(n: int, k: int, m: int, multi: bool) -> list[str]:
+    """Source of ``steps_multi`` (several inputs moving) or ``steps_single`` (one input alone).
+
+    A tight loop with no call in it (a call makes the compiler keep the state
+    and the matrices in memory): from sample ``q0`` on, as long as the
+    samples are of its kind (or hold still) and its fast path does them;
+    returns the first sample it did not do.  The state travels in ``xh``
+    (µm) and ``xsg`` (orthant signs).
+    """
+    name = "steps_multi" if multi else "steps_single"
+    L = [_JIT, f"def {name}(D, A, B, G, U, H, Y, xh, xsg, q0):",
+         "    N = U.shape[0]", "    wh = H.shape[0] == N"]
     L += _constants(n, k, m)
-    for i in range(n):
-        L.append(f"    h{i} = hinit[{i}]")
-        L.append("    if wh:")
-        L.append(f"        H[0, {i}] = h{i}")
-        terms = " + ".join(f"D{i}_{j} * U[0, {j}]" for j in range(k))
-        L.append(f"    Y[0, {i}] = {terms} - h{i}")
-    for j in range(k):
-        L.append(f"    up{j} = U[0, {j}]")
-    L.append("    for q in range(1, N):")
+    L += [f"    h{i} = xh[{i}]" for i in range(n)]
+    L += [f"    sg{j} = xsg[{j}]" for j in range(m)]
+    L += [f"    up{j} = U[q0 - 1, {j}]" for j in range(k)]
+    L.append("    q = q0")
+    L.append("    while q < N:")
     ind = "        "
     for j in range(k):
         L.append(f"{ind}un{j} = U[q, {j}]")
         L.append(f"{ind}du{j} = un{j} - up{j}")
-        L.append(f"{ind}up{j} = un{j}")
-    L += _step(n, k, m, ind)
+    L.append(ind + "s1 = " + " + ".join(f"abs(du{j})" for j in range(k)))
+    if multi:
+        # several inputs move iff the sum of |du| exceeds the largest (false for inf, nan)
+        L.append(f"{ind}if s1 > max(" + ", ".join(f"abs(du{j})" for j in range(k)) + "):")
+        L += _multi(n, k, m, ind + "    ")
+        L.append(f"{ind}elif s1 == 0.0:")
+        L += [f"{ind}    c{i} = h{i}" for i in range(n)]
+        L.append(f"{ind}    rare = False")
+        L.append(f"{ind}else:")
+        L.append(f"{ind}    break")
+    else:
+        L.append(f"{ind}if not s1 < 1e300:")
+        L.append(f"{ind}    break")
+        L.append(f"{ind}elif s1 == 0.0:")
+        L += [f"{ind}    c{i} = h{i}" for i in range(n)]
+        L.append(f"{ind}    rare = False")
+        for j in range(k):
+            L.append(f"{ind}elif s1 == abs(du{j}):")
+            L += _single(n, k, m, j, ind + "    ")
+        L.append(f"{ind}else:")
+        L.append(f"{ind}    break")
+    L.append(f"{ind}if rare:")
+    L.append(f"{ind}    break")
+    L += [f"{ind}h{i} = c{i}" for i in range(n)]
+    if not multi:
+        L += _resign(m, ind)
     L.append(f"{ind}if wh:")
-    for i in range(n):
-        L.append(f"{ind}    H[q, {i}] = h{i}")
+    L += [f"{ind}    H[q, {i}] = h{i}" for i in range(n)]
     for i in range(n):
         terms = " + ".join(f"D{i}_{j} * un{j}" for j in range(k))
         L.append(f"{ind}Y[q, {i}] = {terms} - h{i}")
-    L.append("    return not bad")
+    L += [f"{ind}up{j} = un{j}" for j in range(k)]
+    L.append(f"{ind}q += 1")
+    L += [f"    xh[{i}] = h{i}" for i in range(n)]
+    L += [f"    xsg[{j}] = sg{j}" for j in range(m)]
+    L.append("    return q")
+    return L + ["", ""]
+
+
+def kernel_source(n: int, k: int) -> str:
+    """Python source of the specialised path kernel for n outputs, k inputs.
+
+    ``path`` walks the samples in runs of one kind, each in its own tight
+    loop (:func:`_run_loop`): one input alone moving (closed form) or
+    several inputs moving (one affine block per step).  A sample that ends
+    a run without changing kind is one the fast path cannot do (a sign
+    change inside a multi-input step, a step needing sub-steps): it goes to
+    :func:`general_step`.
+    """
+    m = min(n, k)
+    L = _header(n, k, "path kernel")
+    L += _run_loop(n, k, m, multi=False)
+    if k > 1:
+        L += _run_loop(n, k, m, multi=True)
+    run = ("            if kind == 3:\n"
+           "                q2 = steps_multi(D, A, B, G, U, H, Y, xh, xsg, q)\n"
+           "            else:\n"
+           "                q2 = steps_single(D, A, B, G, U, H, Y, xh, xsg, q)") if k > 1 else \
+          "            q2 = steps_single(D, A, B, G, U, H, Y, xh, xsg, q)"
+    L += [
+        _JIT,
+        "def path(D, A, B, G, U, hinit, H, Y):",
+        "    N = U.shape[0]",
+        "    bad = False",
+        *_work(n, k, m),
+        "    xh[:] = hinit",
+        f"    for j in range({m}):",
+        "        xsg[j] = 1.0 if xh[j] >= 0.0 else -1.0",
+        "    store_sample(D, U, 0, xh, H, Y)",
+        "    q = 1",
+        "    while q < N:",
+        "        kind = step_kind(U, q, xdu)",
+        "        if kind != 0:",
+        run,
+        "            if q2 >= N:",
+        "                break",
+        "            kind2 = step_kind(U, q2, xdu)",
+        "            if kind2 != 0 and (kind2 == 3) != (kind == 3):",
+        "                q = q2",
+        "                continue",
+        "            q = q2",
+        "            kind = kind2",
+        "        if kind == 0:",
+        "            bad = True",
+        "        else:",
+        "            general_step(xh, xsg, xdu, A, B, G, xk, xM)",
+        "        store_sample(D, U, q, xh, H, Y)",
+        "        q += 1",
+        "    return not bad",
+    ]
     return "\n".join(L) + "\n"
 
 
@@ -448,8 +672,12 @@ def compensator_source(n: int, k: int) -> str:
     for i in range(n):
         L.append(f"    h{i} = hinit[{i}]")
         L.append(f"    hp{i} = hinit[{i}]")
+    L += _signs(m)
+    L += _work(n, k, m)
     L.append("    for q in range(N):")
     ind = "        "
+    for j in range(m):
+        L.append(f"{ind}ss{j} = sg{j}")
     for i in range(n):
         L.append(f"{ind}hs{i} = h{i}")
         L.append(f"{ind}r{i}_ = R[q, {i}]")
@@ -464,6 +692,8 @@ def compensator_source(n: int, k: int) -> str:
     ind2 = ind + "    "
     for i in range(n):
         L.append(f"{ind2}h{i} = hs{i}")
+    for j in range(m):
+        L.append(f"{ind2}sg{j} = ss{j}")
     for j in range(k):
         L.append(f"{ind2}du{j} = u{j} - up{j}")
     L += _step(n, k, m, ind2)
@@ -483,6 +713,8 @@ def compensator_source(n: int, k: int) -> str:
     # the state that goes with the final command
     for i in range(n):
         L.append(f"{ind}    h{i} = hs{i}")
+    for j in range(m):
+        L.append(f"{ind}    sg{j} = ss{j}")
     for j in range(k):
         L.append(f"{ind}    du{j} = u{j} - up{j}")
     L += _step(n, k, m, ind + "    ")

@@ -141,8 +141,17 @@ def _initial_state(params: BoucWenParams, h0: ArrayLike | None) -> FloatArray:
     return h_init
 
 
-def _run(params: BoucWenParams, U: FloatArray, h0: FloatArray, H: FloatArray) -> FloatArray:
-    Y = np.empty((U.shape[0], params.n_outputs))
+def _output(params: BoucWenParams, U: FloatArray, out: np.ndarray | None) -> FloatArray:
+    shape = (U.shape[0], params.n_outputs)
+    if out is None:
+        return np.empty(shape)
+    if out.shape != shape or out.dtype != np.float64 or not out.flags.c_contiguous or not out.flags.writeable:
+        raise InputError(f"out must be a writable C-contiguous float64 array of shape {shape}")
+    return out
+
+
+def _run(params: BoucWenParams, U: FloatArray, h0: FloatArray, H: FloatArray, out: np.ndarray | None = None) -> FloatArray:
+    Y = _output(params, U, out)
     ok = path_kernel(params.n_outputs, params.n_inputs)(params.D, params.A, params.B, params.Gamma, U, h0, H, Y)
     if not ok or not np.all(np.isfinite(U[0])):
         raise InputError("U has non-finite samples")
@@ -162,8 +171,13 @@ def simulate_state(params: BoucWenParams, U: ArrayLike, *, h0: ArrayLike | None 
     return H
 
 
-def simulate(params: BoucWenParams, U: ArrayLike, *, h0: ArrayLike | None = None) -> FloatArray:
+def simulate(
+    params: BoucWenParams, U: ArrayLike, *, h0: ArrayLike | None = None, out: np.ndarray | None = None
+) -> FloatArray:
     """Model output ``Y = D U - h`` (N, n) in µm for inputs ``U`` (N, k) in V (Eq. 4).
+
+    ``out``: an (N, n) float64 array to write the output into (returned),
+    e.g. to reuse one buffer for many paths; by default a new array.
 
     Examples
     --------
@@ -175,4 +189,4 @@ def simulate(params: BoucWenParams, U: ArrayLike, *, h0: ArrayLike | None = None
     (101, 1)
     """
     Ua = _as_inputs(params, U)
-    return _run(params, Ua, _initial_state(params, h0), np.empty((1, params.n_outputs)))
+    return _run(params, Ua, _initial_state(params, h0), np.empty((1, params.n_outputs)), out)

@@ -179,3 +179,65 @@ def test_single_input_closed_form_matches_ode_with_crossings(ideal_rig):
                             (0, 1), h, rtol=1e-12, atol=1e-14, method="DOP853")
             h = sol.y[:, -1]
             np.testing.assert_allclose(H[q + 1], h, atol=1e-9)
+
+
+def _generic_states(p, U):
+    """Reference: every sample through the generic step (sub-steps, located sign changes), from h = 0."""
+    from mbwpipe._kernels import general_step
+
+    n, k = p.shape
+    m = min(n, k)
+    h, sg = np.zeros(n), np.ones(m)
+    work, M = np.empty((7, max(n, k))), np.empty((n, m))
+    out = [h.copy()]
+    for q in range(1, len(U)):
+        general_step(h, sg, U[q] - U[q - 1], p.A, p.B, p.Gamma, work, M)
+        out.append(h.copy())
+    return np.array(out)
+
+
+def _mixed_path(k, seed=3):
+    """Runs of every kind: one input alone (ramps, reversals, 60 V jumps), holds, all inputs, pairs."""
+    rng = np.random.default_rng(seed)
+    pieces, u = [], np.zeros(k)
+    for _ in range(24):
+        kind = rng.integers(4)
+        steps = rng.integers(5, 120)
+        d = np.zeros(k)
+        if kind == 0:
+            d[rng.integers(k)] = rng.choice([-1, 1]) * rng.uniform(0.5, 8.0)
+        elif kind == 1:
+            d = rng.uniform(-3.0, 3.0, k)
+        elif kind == 2:
+            d[rng.integers(k)] = rng.choice([-60.0, 60.0])
+            steps = 2
+        else:
+            steps = 10
+        for _ in range(steps):
+            u = np.clip(u + d, -220, 220)
+            pieces.append(u.copy())
+    return np.vstack([np.zeros(k), *pieces])
+
+
+@pytest.mark.parametrize("n,k", [(3, 3), (2, 3), (3, 2), (1, 1)])
+def test_fast_paths_agree_with_the_generic_step(ideal_rig, n, k):
+    # the unrolled runs (closed form for one input, affine block for several) and their hand-over to the
+    # generic step must agree with the generic step alone, signs of the fed-back states included: a state
+    # that changes sign while another input moves alone must have the right sign when its own input moves
+    P = ideal_rig.params
+    p = BoucWenParams(D=P.D[:n, :k], A=P.A[:n, :k], B=P.B[:n, :k], Gamma=P.Gamma[:n, :k])
+    U = _mixed_path(k)
+    H = simulate_state(p, U)
+    ref = _generic_states(p, U)
+    assert np.abs(ref).max() > 1.0  # the path does exercise the hysteresis
+    np.testing.assert_allclose(H, ref, atol=1e-11)
+
+
+def test_simulate_into_a_given_buffer():
+    p = siso()
+    U = np.linspace(0.0, 100.0, 50)[:, None]
+    buf = np.full((50, 1), np.nan)
+    assert simulate(p, U, out=buf) is buf
+    np.testing.assert_array_equal(buf, simulate(p, U))
+    with pytest.raises(InputError, match="out must be"):
+        simulate(p, U, out=np.empty((49, 1)))
