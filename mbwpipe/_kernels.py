@@ -400,13 +400,15 @@ def _single(n: int, k: int, m: int, j: int, ind: str) -> list[str]:
     return L
 
 
-def _resign(m: int, ind: str) -> list[str]:
-    """Lines re-deriving the orthant signs from the state after a single-input step.
+def _resign(m: int, j: int, ind: str, state: str = "h") -> list[str]:
+    """Lines re-deriving the orthant signs of the other states after a step of input j alone.
 
-    With input j alone moving only h_j feeds back and its sign is watched;
-    the other states may cross zero freely, and their signs must be right
-    when their own inputs move again (invariant ``sg_i h_i >= 0``)."""
-    return [f"{ind}sg{i} = 1.0 if h{i} >= 0.0 else -1.0" for i in range(m)]
+    Only h_j feeds back, and its sign is watched (a change ends the fast
+    path); the other states may cross zero freely, and their signs must be
+    right when their own inputs move again (invariant ``sg_i h_i >= 0``).
+    ``sg_j`` itself is left alone: re-deriving it would put a select on the
+    loop-carried chain of the closed-form step."""
+    return [f"{ind}sg{i} = 1.0 if {state}{i} >= 0.0 else -1.0" for i in range(m) if i != j]
 
 
 def _eps(n: int, m: int, ind: str) -> list[str]:
@@ -460,7 +462,7 @@ def _step(n: int, k: int, m: int, ind: str) -> list[str]:
         L.append(f"{ind}elif s1 == abs(du{j}):")
         L += _single(n, k, m, j, ind + "    ")
         L += _commit(n, k, m, ind + "    ")
-        L += _resign(m, ind + "        ")
+        L += _resign(m, j, ind + "        ")
     L.append(f"{ind}else:")
     L += _multi(n, k, m, ind + "    ")
     L += _commit(n, k, m, ind + "    ")
@@ -556,13 +558,14 @@ def _run_loop(n: int, k: int, m: int, multi: bool) -> list[str]:
         for j in range(k):
             L.append(f"{ind}elif s1 == abs(du{j}):")
             L += _single(n, k, m, j, ind + "    ")
+            # the signs of the other states, from the new state (taken only if not rare)
+            if m > 1 or j >= m:
+                L += [f"{ind}    if not rare:", *_resign(m, j, ind + "        ", "c")]
         L.append(f"{ind}else:")
         L.append(f"{ind}    break")
     L.append(f"{ind}if rare:")
     L.append(f"{ind}    break")
     L += [f"{ind}h{i} = c{i}" for i in range(n)]
-    if not multi:
-        L += _resign(m, ind)
     L.append(f"{ind}if wh:")
     L += [f"{ind}    H[q, {i}] = h{i}" for i in range(n)]
     for i in range(n):
