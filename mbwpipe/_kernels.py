@@ -150,6 +150,8 @@ def general_step(h, sg, du, A, B, G, work, M):  # pragma: no cover - compiled
     then Newton on ``h_j(s) = 0`` (``dh/ds = a - M h`` is known exactly in
     the orthant); if another state turns out to cross before it, that one is
     refined instead.  ``work`` (7, max(n, k)) and ``M`` (n, m) are scratch.
+    Returns False (state set to NaN) for a step beyond ``MAX_SUBSTEPS``
+    sub-steps.
     """
     n = h.shape[0]
     k = du.shape[0]
@@ -167,10 +169,13 @@ def general_step(h, sg, du, A, B, G, work, M):  # pragma: no cover - compiled
         for j in range(m):
             acc += (abs(B[i, j]) + abs(G[i, j])) * abs(du[j])
         eps = max(eps, acc)
+    if not eps <= EPS_SUBSTEP * MAX_SUBSTEPS:  # steps of megavolts: not integrated, the state is lost
+        for i in range(n):
+            h[i] = math.nan
+        return False
     ns = 1
     if eps > EPS_SUBSTEP:
-        # beyond MAX_SUBSTEPS (steps of megavolts) the last order is kept
-        ns = int(math.ceil(min(eps / EPS_SUBSTEP, MAX_SUBSTEPS)))
+        ns = int(math.ceil(eps / EPS_SUBSTEP))
         eps = eps / ns
     fs = 1.0 / ns
     for i in range(n):
@@ -230,6 +235,7 @@ def general_step(h, sg, du, A, B, G, work, M):  # pragma: no cover - compiled
                 _affine(h, sg, d, a, rem, eps * rem, B, G, M, r, v, w, c)
                 for i in range(n):
                     h[i] = c[i]
+    return True
 
 
 @njit(**_NJIT)
@@ -265,7 +271,7 @@ def _general_digest() -> str:
 
     funcs = (_affine, general_step, step_kind, store_sample)
     src = "".join(inspect.getsource(f.py_func) for f in funcs)
-    src += repr((_LIMITS, EPS_SUBSTEP))
+    src += repr((_LIMITS, EPS_SUBSTEP, MAX_SUBSTEPS))
     return hashlib.sha256(src.encode()).hexdigest()[:12]
 
 
@@ -439,7 +445,8 @@ def _rare(n: int, k: int, m: int, ind: str) -> list[str]:
     L = [f"{ind}xh[{i}] = h{i}" for i in range(n)]
     L += [f"{ind}xsg[{j}] = sg{j}" for j in range(m)]
     L += [f"{ind}xdu[{j}] = du{j}" for j in range(k)]
-    L.append(f"{ind}general_step(xh, xsg, xdu, A, B, G, xk, xM)")
+    L.append(f"{ind}if not general_step(xh, xsg, xdu, A, B, G, xk, xM):")
+    L.append(f"{ind}    bad = True")
     L += [f"{ind}h{i} = xh[{i}]" for i in range(n)]
     L += [f"{ind}sg{j} = xsg[{j}]" for j in range(m)]
     return L
@@ -604,6 +611,7 @@ def kernel_source(n: int, k: int) -> str:
         "def path(D, A, B, G, U, hinit, H, Y):",
         "    N = U.shape[0]",
         "    bad = False",
+        "    big = False",
         *_work(n, k, m),
         "    xh[:] = hinit",
         f"    for j in range({m}):",
@@ -624,11 +632,11 @@ def kernel_source(n: int, k: int) -> str:
         "            kind = kind2",
         "        if kind == 0:",
         "            bad = True",
-        "        else:",
-        "            general_step(xh, xsg, xdu, A, B, G, xk, xM)",
+        "        elif not general_step(xh, xsg, xdu, A, B, G, xk, xM):",
+        "            big = True",
         "        store_sample(D, U, q, xh, H, Y)",
         "        q += 1",
-        "    return not bad",
+        "    return 1 if bad else (2 if big else 0)",
     ]
     return "\n".join(L) + "\n"
 
@@ -777,13 +785,15 @@ def _kernel(kind: str, n: int, k: int) -> ModuleType:
 
 
 def path_kernel(n: int, k: int):
-    """The compiled path kernel ``ok = path(D, A, B, G, U, h0, H, Y)`` for shape (n, k).
+    """The compiled path kernel ``status = path(D, A, B, G, U, h0, H, Y)`` for shape (n, k).
 
     ``U`` (N, k) in V and ``h0`` (n,) in µm are read; ``Y`` (N, n) in µm is
     written with the output ``D U - h`` and, when ``H`` has N rows, ``H``
     (N, n) in µm with the state after each sample (``H[0] = h0``); pass a
-    (1, n) array to skip it.  Returns False if ``U`` held a non-finite step
-    (the state is then left unchanged at that sample).
+    (1, n) array to skip it.  Returns 0, or 1 if ``U`` held a non-finite
+    step (the state is then left unchanged at that sample), or 2 if a step
+    was too large to integrate (more than ``MAX_SUBSTEPS`` sub-steps; the
+    state is NaN from there on).
     """
     return _kernel("path", n, k).path
 

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._kernels import path_kernel
+from ._kernels import EPS_SUBSTEP, MAX_SUBSTEPS, path_kernel
 from .errors import InputError
 
 FloatArray = NDArray[np.float64]
@@ -152,9 +152,12 @@ def _output(params: BoucWenParams, U: FloatArray, out: np.ndarray | None) -> Flo
 
 def _run(params: BoucWenParams, U: FloatArray, h0: FloatArray, H: FloatArray, out: np.ndarray | None = None) -> FloatArray:
     Y = _output(params, U, out)
-    ok = path_kernel(params.n_outputs, params.n_inputs)(params.D, params.A, params.B, params.Gamma, U, h0, H, Y)
-    if not ok or not np.all(np.isfinite(U[0])):
+    status = path_kernel(params.n_outputs, params.n_inputs)(params.D, params.A, params.B, params.Gamma, U, h0, H, Y)
+    if status == 1 or not np.all(np.isfinite(U[0])):
         raise InputError("U has non-finite samples")
+    if status == 2:
+        raise InputError(f"U has a step too large to integrate (|B|+|Gamma| times the step above "
+                         f"{EPS_SUBSTEP * MAX_SUBSTEPS:g}: megavolts in one sample)")
     return Y
 
 

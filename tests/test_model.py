@@ -241,3 +241,14 @@ def test_simulate_into_a_given_buffer():
     np.testing.assert_array_equal(buf, simulate(p, U))
     with pytest.raises(InputError, match="out must be"):
         simulate(p, U, out=np.empty((49, 1)))
+
+
+def test_a_step_too_large_to_integrate_is_a_clear_error():
+    # 1e12 V in one sample would need ~1e11 sub-steps: refused, not hung on or returned as garbage
+    p = siso()
+    with pytest.raises(InputError, match="too large"):
+        simulate(p, np.array([[0.0], [1e12]]))
+    P = BoucWenParams(D=np.eye(2) * 0.1, A=np.eye(2) * 0.05, B=np.eye(2) * 0.007, Gamma=np.eye(2) * 0.001)
+    with pytest.raises(InputError, match="too large"):
+        simulate(P, np.array([[0.0, 0.0], [1e12, 3e11]]))
+    assert np.isfinite(simulate(p, np.array([[0.0], [1e6]]))).all()  # a megavolt is still integrated
