@@ -488,8 +488,9 @@ def _commit(n: int, k: int, m: int, ind: str) -> list[str]:
 def _signs(m: int) -> list[str]:
     """Lines setting the orthant signs ``sg{j}`` of the fed-back states from ``h{j}``.
 
-    The signs are carried from sample to sample and flipped only where a
-    crossing is located (invariant ``sg_j h_j >= 0``), so the affine step's
+    The signs are carried from sample to sample, flipped where a crossing
+    is located and re-derived for the states that do not feed back in a
+    single-input step (invariant ``sg_j h_j >= 0``), so the affine step's
     matrix never waits for the state: only the state update itself is on the
     loop-carried dependency chain."""
     return [f"    sg{j} = 1.0 if h{j} >= 0.0 else -1.0" for j in range(m)]
