@@ -78,9 +78,9 @@ def bench_simulate() -> None:
     for label, U in cases.items():
         # the simulation itself, into an output buffer (simulate(..., out=)), and with a fresh output
         # array: the second adds the kernel's zero-filling of 48 MB of new pages (about 6-9 ms here)
-        rate = N / best_of(lambda U=U: simulate(p, U, out=out), 7)
+        rate = N / best_of(lambda U=U: simulate(p, U, out=out), 11)
         line(f"simulate 3x3, {label}", f"{rate / 1e6:.1f} M/s", f"{base / 1e6:.4f} M/s", rate / base, ">= 50 M/s")
-        rate = N / best_of(lambda U=U: simulate(p, U), 7)
+        rate = N / best_of(lambda U=U: simulate(p, U), 11)
         line("  ... into a new output array", f"{rate / 1e6:.1f} M/s", f"{base / 1e6:.4f} M/s", rate / base, "")
 
 
