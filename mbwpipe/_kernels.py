@@ -61,6 +61,7 @@ import tempfile
 import threading
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 from numba import njit
 
@@ -86,7 +87,7 @@ def _cache_root() -> Path:
 # the generic step: large steps and sign changes (rare), any shape
 # --------------------------------------------------------------------------
 
-_NJIT = {"cache": True, "nogil": True, "error_model": "numpy", "fastmath": {"contract"}}
+_NJIT: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy", "fastmath": {"contract"}}
 
 
 def _order_limits() -> list[float]:

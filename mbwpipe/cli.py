@@ -328,8 +328,8 @@ def compensate(
     run = run_log(params, refs, config, opts, baseline=None if baseline == "none" else baseline, seed=seed,
                   provenance=provenance | {"rig": config.name})
     _write_with_rrd(output, rrd, run)
-    sat = sum(int(e.info.get("n_saturated", 0)) for e in run.experiments)
-    typer.echo(f"{output}: {len(run.experiments)} runs, {sat} saturated samples")
+    n_sat = sum(int(e.info.get("n_saturated", 0)) for e in run.experiments)
+    typer.echo(f"{output}: {len(run.experiments)} runs, {n_sat} saturated samples")
 
 
 @app.command()

@@ -113,9 +113,9 @@ def inverse_gain(D: FloatArray, *, pinv: bool = False) -> FloatArray:
                 f"D is singular (rank {rank} < {n}): some inputs act on the outputs in linearly dependent "
                 "ways, so D^-1 does not exist; use the pseudo-inverse D^+ (--pinv) for a least-squares command"
             )
-        return np.linalg.inv(D)
+        return np.asarray(np.linalg.inv(D), dtype=np.float64)
     # rank-deficient D: D^+ still gives the minimum-norm least-squares command
-    return np.linalg.pinv(D, rcond=SINGULAR_RCOND)
+    return np.asarray(np.linalg.pinv(D, rcond=SINGULAR_RCOND), dtype=np.float64)
 
 
 def secant_gains(params: BoucWenParams, *, amplitude_v: float = 200.0) -> FloatArray:

@@ -313,8 +313,8 @@ def _localise(records: Sequence[_Record], rec: Recording, sigma: FloatArray) -> 
         label_in = rec.inputs[r.excited[0]] if len(r.excited) == 1 else ("all" if r.excited else "none")
         masks = _segment_masks(r, js[0])
         dt = float(np.median(np.diff(r.t)))
-        for i, out in enumerate(rec.outputs):
-            key = f"{out}<-{label_in}"
+        for i, oname in enumerate(rec.outputs):
+            key = f"{oname}<-{label_in}"
             cell = table.setdefault(key, {})
             for cls, m in masks.items():
                 m = m & r.keep
@@ -519,8 +519,8 @@ def _cols(design: _Design, chosen: Sequence[str]) -> list[int]:
 
 
 def _solve(design: _Design, train: Sequence[int], cols: list[int], drift: bool) -> FloatArray:
-    G = sum(sum(design.Gi[u][drift]) for u in train)[np.ix_(cols, cols)]
-    b = sum(sum(design.bi[u][drift]) for u in train)[cols]
+    G = np.asarray(sum(sum(design.Gi[u][drift]) for u in train))[np.ix_(cols, cols)]
+    b = np.asarray(sum(sum(design.bi[u][drift]) for u in train))[cols]
     d = np.sqrt(np.maximum(np.diag(G), 1e-300))
     Gs = G / np.outer(d, d) + 1e-8 * np.eye(len(cols))
     return np.linalg.solve(Gs, b / d) / d
@@ -619,7 +619,7 @@ def _heldout(design: _Design, units: Sequence[tuple[int, NDArray[np.bool_]]], re
     before = np.zeros(n)
     after = np.zeros(n)
     rows = 0
-    names = []
+    names: list[str] = []
     for u, (q, _) in enumerate(units):
         train = [v for v in range(len(units)) if v != u]
         sub_units = [units[v] for v in train]

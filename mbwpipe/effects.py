@@ -42,7 +42,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -223,5 +223,8 @@ def make_play(table: Mapping[str, Any], config: RigConfig) -> Play:
     return Play(axes, _per_axis(table, "half_width_um", 0.2, len(axes)))
 
 
-FACTORIES = {"creep": make_creep, "dynamics": make_dynamics, "asymmetry": make_asymmetry, "drift": make_drift,
+if TYPE_CHECKING:
+    from .rig import EffectFactory
+
+FACTORIES: dict[str, EffectFactory] = {"creep": make_creep, "dynamics": make_dynamics, "asymmetry": make_asymmetry, "drift": make_drift,
              "play": make_play}

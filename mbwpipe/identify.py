@@ -257,7 +257,8 @@ def _fit(fun: Callable[[FloatArray], FloatArray], x0: FloatArray, fields: NDArra
 
 def _siso(theta: FloatArray, ins: str, outs: str) -> BoucWenParams:
     D, A, B, G = theta
-    return BoucWenParams(D=[[D]], A=[[A]], B=[[B]], Gamma=[[G]], inputs=(ins,), outputs=(outs,))
+    return BoucWenParams(D=np.array([[D]]), A=np.array([[A]]), B=np.array([[B]]), Gamma=np.array([[G]]),
+                         inputs=(ins,), outputs=(outs,))
 
 
 def _equation_error_start(u: FloatArray, y: FloatArray) -> FloatArray:
@@ -331,8 +332,8 @@ def _coupling_regressors(theta_jj: FloatArray | None, u: FloatArray) -> FloatArr
     if theta_jj is None:
         return u[:, None]
     D, A, B, G = theta_jj
-    p = BoucWenParams(D=[[D], [0.0], [0.0]], A=[[A], [0.0], [0.0]], B=[[B], [1.0], [0.0]],
-                      Gamma=[[G], [0.0], [1.0]])
+    p = BoucWenParams(D=np.array([[D], [0.0], [0.0]]), A=np.array([[A], [0.0], [0.0]]),
+                      B=np.array([[B], [1.0], [0.0]]), Gamma=np.array([[G], [0.0], [1.0]]))
     H = simulate_state(p, u[:, None])
     return np.column_stack([u, -H[:, 1], -H[:, 2]])
 
@@ -356,7 +357,7 @@ def _fit_couplings(j: int, theta_jj: FloatArray | None, data: Sequence[_Data], r
         X = np.vstack(Xs)
         yv = np.concatenate(ys)
         coef, *_ = np.linalg.lstsq(X, yv, rcond=None)
-        out[i] = coef
+        out[i] = np.asarray(coef, dtype=np.float64)
     return out, {"stage": f"couplings <-{rec.inputs[j]}", "experiments": [d.name for d in used], "method": "linear least squares"}
 
 
@@ -406,7 +407,7 @@ def _linear_start(data: Sequence[_Data], rec: Recording) -> BoucWenParams:
     Y = np.vstack([d.Y for d in data])
     X = np.column_stack([U, np.ones(len(U))])
     coef, *_ = np.linalg.lstsq(X, Y, rcond=None)
-    Dl = coef[:-1].T
+    Dl = np.asarray(coef[:-1].T, dtype=np.float64)
     n, k = Dl.shape
     D = 1.5 * Dl
     A = 0.5 * Dl

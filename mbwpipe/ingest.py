@@ -23,8 +23,9 @@ def ingest(paths: Sequence[str | os.PathLike[str]], options: LabOptions | None =
     if not paths:
         raise InputError("no input files given")
     opts = options or LabOptions()
-    exps = []
-    inputs = outputs = None
+    exps: list[Experiment] = []
+    inputs: tuple[str, ...] | None = None
+    outputs: tuple[str, ...] | None = None
     files = []
     for path in paths:
         lab = read_lab_file(path, opts)
@@ -33,7 +34,7 @@ def ingest(paths: Sequence[str | os.PathLike[str]], options: LabOptions | None =
         elif (lab.inputs, lab.outputs) != (inputs, outputs):
             raise InputError(
                 f"{path}: inputs {list(lab.inputs)} / outputs {list(lab.outputs)} differ from the first file's "
-                f"{list(inputs)} / {list(outputs)}"
+                f"{list(inputs)} / {list(outputs or ())}"
             )
         if any(e.name == lab.name for e in exps):
             raise InputError(f"{path}: a second experiment named {lab.name!r} (file stems must differ)")

@@ -143,7 +143,7 @@ def build_rrd(path: str | os.PathLike[str], recording: Recording, *, name: str =
                 views["diagnosis"].append(rrb.Vertical(*group, name=ename))
         tabs = [rrb.Tabs(*v, name=k) for k, v in views.items() if v]
         blueprint = rrb.Blueprint(rrb.Tabs(*tabs), collapse_panels=True)
-        rec.save(path, default_blueprint=blueprint)
+        rec.save(str(path), default_blueprint=blueprint)
     return {k: [getattr(x, "name", "") for x in v] for k, v in views.items()}
 
 

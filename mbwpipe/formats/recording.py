@@ -337,7 +337,8 @@ def write_recording(path: str | os.PathLike[str], rec: Recording) -> None:
                     "time_offset_ns": str(offset_ns),
                 },
             )
-            groups = (("u", rec.inputs, "V", e.U), ("y", rec.outputs, "µm", e.Y))
+            groups: tuple[tuple[str, tuple[str, ...], str, FloatArray], ...] = (
+                ("u", rec.inputs, "V", e.U), ("y", rec.outputs, "µm", e.Y))
             if e.R is not None:
                 groups += (("ref", rec.outputs, "µm", e.R),)
             chans = []
