@@ -219,13 +219,27 @@ def _mixed_path(k, seed=3):
     return np.vstack([np.zeros(k), *pieces])
 
 
-@pytest.mark.parametrize("n,k", [(3, 3), (2, 3), (3, 2), (1, 1)])
+def _drawn_params(n, k, seed):
+    """A plant away from the paper's: direct gains dominant, couplings and Gamma of either sign."""
+    rng = np.random.default_rng(seed)
+    eye = np.eye(n, k)
+    D = 0.15 * eye + rng.uniform(-0.03, 0.03, (n, k))
+    A = 0.4 * D + rng.uniform(-0.005, 0.005, (n, k))
+    B = 0.006 * eye + rng.uniform(0.0, 0.0008, (n, k))
+    G = rng.uniform(-0.5, 0.5, (n, k)) * B
+    return BoucWenParams(D=D, A=A, B=B, Gamma=G)
+
+
+@pytest.mark.parametrize("n,k", [(3, 3), (2, 3), (3, 2), (1, 1), (1, 3), (4, 2)])
 def test_fast_paths_agree_with_the_generic_step(ideal_rig, n, k):
     # the unrolled runs (closed form for one input, affine block for several) and their hand-over to the
     # generic step must agree with the generic step alone, signs of the fed-back states included: a state
     # that changes sign while another input moves alone must have the right sign when its own input moves
     P = ideal_rig.params
-    p = BoucWenParams(D=P.D[:n, :k], A=P.A[:n, :k], B=P.B[:n, :k], Gamma=P.Gamma[:n, :k])
+    if n <= 3 and k <= 3:
+        p = BoucWenParams(D=P.D[:n, :k], A=P.A[:n, :k], B=P.B[:n, :k], Gamma=P.Gamma[:n, :k])
+    else:
+        p = _drawn_params(n, k, seed=n * 10 + k)
     U = _mixed_path(k)
     H = simulate_state(p, U)
     ref = _generic_states(p, U)
@@ -252,3 +266,10 @@ def test_a_step_too_large_to_integrate_is_a_clear_error():
     with pytest.raises(InputError, match="too large"):
         simulate(P, np.array([[0.0, 0.0], [1e12, 3e11]]))
     assert np.isfinite(simulate(p, np.array([[0.0], [1e6]]))).all()  # a megavolt is still integrated
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_fast_paths_agree_with_the_generic_step_on_drawn_plants(seed):
+    p = _drawn_params(3, 3, seed)
+    U = _mixed_path(3, seed=seed + 10)
+    np.testing.assert_allclose(simulate_state(p, U), _generic_states(p, U), atol=1e-11)
