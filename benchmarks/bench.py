@@ -59,6 +59,10 @@ def bench_simulate() -> None:
         "paper triangle (1 input)": np.column_stack([triangle(t, amplitude=200, frequency_hz=0.4),
                                                      np.zeros(N), np.zeros(N)]),
         "multi-sine (3 inputs)": np.column_stack([150 * np.sin(2 * np.pi * f * t) for f in (0.4, 0.3, 0.5)]),
+        # lab-like: a second input quantised to 50 mV, so one and two inputs move in turn
+        "sine + quantised input": np.column_stack([150 * np.sin(2 * np.pi * 0.4 * t),
+                                                   np.round(2000 * np.sin(2 * np.pi * 0.3 * t)) * 0.05,
+                                                   np.zeros(N)]),
     }
     # baseline: solve_ivp on the same ODE in time (RK45, rtol 1e-8), on a slice
     Nb = 2_000

@@ -70,6 +70,7 @@ EPS_SUBSTEP = 0.05
 TAYLOR_TOL = 1e-15
 MAX_DIM = 12
 MAX_SUBSTEPS = 1e6
+RUN_SWITCH = 32  # samples of one input moving after which a multi-input run hands over
 
 _lock = threading.Lock()
 
@@ -543,6 +544,7 @@ def _run_loop(n: int, k: int, m: int, multi: bool) -> list[str]:
     L += [f"    sg{j} = xsg[{j}]" for j in range(m)]
     L += [f"    up{j} = U[q0 - 1, {j}]" for j in range(k)]
     L.append("    q = q0")
+    L.append("    nsingle = 0")
     L.append("    while q < N:")
     ind = "        "
     for j in range(k):
@@ -550,14 +552,17 @@ def _run_loop(n: int, k: int, m: int, multi: bool) -> list[str]:
         L.append(f"{ind}du{j} = un{j} - up{j}")
     L.append(ind + "s1 = " + " + ".join(f"abs(du{j})" for j in range(k)))
     if multi:
-        # several inputs move iff the sum of |du| exceeds the largest (false for inf, nan)
+        # several inputs move iff the sum of |du| exceeds the largest (false for inf, nan).  The affine
+        # block is exact for any step, so short runs of one input moving (or none: a quantised
+        # command) stay in this loop; a run of more than RUN_SWITCH such samples goes back to the
+        # closed form of steps_single.
         L.append(f"{ind}if s1 > max(" + ", ".join(f"abs(du{j})" for j in range(k)) + "):")
-        L += _multi(n, k, m, ind + "    ")
-        L.append(f"{ind}elif s1 == 0.0:")
-        L += [f"{ind}    c{i} = h{i}" for i in range(n)]
-        L.append(f"{ind}    rare = False")
+        L.append(f"{ind}    nsingle = 0")
+        L.append(f"{ind}elif s1 < 1e300 and nsingle < {RUN_SWITCH}:")
+        L.append(f"{ind}    nsingle += 1")
         L.append(f"{ind}else:")
         L.append(f"{ind}    break")
+        L += _multi(n, k, m, ind)
     else:
         L.append(f"{ind}if not s1 < 1e300:")
         L.append(f"{ind}    break")

@@ -197,11 +197,22 @@ def _generic_states(p, U):
 
 
 def _mixed_path(k, seed=3):
-    """Runs of every kind: one input alone (ramps, reversals, 60 V jumps), holds, all inputs, pairs."""
+    """Runs of every kind: one input alone (ramps, reversals, 60 V jumps), holds, all inputs, and a
+    quantised second input (one input moving, then two, sample by sample)."""
     rng = np.random.default_rng(seed)
     pieces, u = [], np.zeros(k)
-    for _ in range(24):
-        kind = rng.integers(4)
+    for _ in range(30):
+        kind = rng.integers(5)
+        if kind == 4:
+            d = np.zeros(k)
+            d[0] = rng.choice([-1, 1]) * rng.uniform(0.5, 3.0)
+            for s in range(rng.integers(20, 200)):
+                step = d.copy()
+                if k > 1 and s % 3 == 0:
+                    step[-1] = 0.4 * rng.choice([-1, 1])
+                u = np.clip(u + step, -220, 220)
+                pieces.append(u.copy())
+            continue
         steps = rng.integers(5, 120)
         d = np.zeros(k)
         if kind == 0:
