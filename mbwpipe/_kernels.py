@@ -532,9 +532,10 @@ def _run_loop(n: int, k: int, m: int, multi: bool) -> list[str]:
 
     A tight loop with no call in it (a call makes the compiler keep the state
     and the matrices in memory): from sample ``q0`` on, as long as the
-    samples are of its kind (or hold still) and its fast path does them;
-    returns the first sample it did not do.  The state travels in ``xh``
-    (µm) and ``xsg`` (orthant signs).
+    samples are of its kind (or hold still) and its fast path does them
+    (``steps_multi`` also takes runs of up to ``RUN_SWITCH`` samples with one
+    input moving or none); returns the first sample it did not do.  The
+    state travels in ``xh`` (µm) and ``xsg`` (orthant signs).
     """
     name = "steps_multi" if multi else "steps_single"
     L = [_JIT, f"def {name}(D, A, B, G, U, H, Y, xh, xsg, q0):",
