@@ -658,6 +658,14 @@ def _command(n: int, j: int, out: str, state: str, ind: str) -> list[str]:
             f"{ind}elif {var} < -lim{j}:", f"{ind}    {var} = -lim{j}", f"{ind}    sat = True"]
 
 
+def _step_to_command(n: int, k: int, m: int, ind: str) -> list[str]:
+    """Lines moving the model from the previous sample's state (``hs``, ``ss``) to the command ``u``."""
+    L = [f"{ind}h{i} = hs{i}" for i in range(n)]
+    L += [f"{ind}sg{j} = ss{j}" for j in range(m)]
+    L += [f"{ind}du{j} = u{j} - up{j}" for j in range(k)]
+    return L + _step(n, k, m, ind)
+
+
 def compensator_source(n: int, k: int) -> str:
     """Python source of the inverse-multiplicative compensator (Eq. 17-18) for n outputs, k inputs.
 
@@ -709,13 +717,7 @@ def compensator_source(n: int, k: int) -> str:
     L.append(f"{ind}conv = not exact")
     L.append(f"{ind}for fp in range(its):")
     ind2 = ind + "    "
-    for i in range(n):
-        L.append(f"{ind2}h{i} = hs{i}")
-    for j in range(m):
-        L.append(f"{ind2}sg{j} = ss{j}")
-    for j in range(k):
-        L.append(f"{ind2}du{j} = u{j} - up{j}")
-    L += _step(n, k, m, ind2)
+    L += _step_to_command(n, k, m, ind2)
     L.append(f"{ind2}nit += 1")
     L.append(f"{ind2}if not exact:")
     L.append(f"{ind2}    break")
@@ -730,13 +732,7 @@ def compensator_source(n: int, k: int) -> str:
     L.append(f"{ind2}    break")
     L.append(f"{ind}if exact:")
     # the state that goes with the final command
-    for i in range(n):
-        L.append(f"{ind}    h{i} = hs{i}")
-    for j in range(m):
-        L.append(f"{ind}    sg{j} = ss{j}")
-    for j in range(k):
-        L.append(f"{ind}    du{j} = u{j} - up{j}")
-    L += _step(n, k, m, ind + "    ")
+    L += _step_to_command(n, k, m, ind + "    ")
     L.append(f"{ind}if sat:")
     L.append(f"{ind}    nsat += 1")
     L.append(f"{ind}if not conv:")
