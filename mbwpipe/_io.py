@@ -95,6 +95,26 @@ def sha256_file(path: str | os.PathLike[str]) -> str:
     return h.hexdigest()
 
 
+def file_provenance(**files: str | os.PathLike[str]) -> dict[str, str]:
+    """Name and SHA-256 of each input file, e.g. ``{"recording": "r.mcap", "recording_sha256": "..."}``.
+
+    Parameters
+    ----------
+    **files : path-like
+        The files by the role they play (``recording=...``, ``params=...``).
+
+    Returns
+    -------
+    dict
+        ``ROLE`` (the file's name) and ``ROLE_sha256`` for each role, in the order given.
+    """
+    out: dict[str, str] = {}
+    for role, path in files.items():
+        out[role] = Path(path).name
+        out[f"{role}_sha256"] = sha256_file(path)
+    return out
+
+
 def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 

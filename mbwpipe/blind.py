@@ -11,17 +11,14 @@ processes on the available cores.
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
 
-from . import __version__
-
-FORMAT_NAME = "mbwpipe.blind"
-FORMAT_VERSION = 1
+from .errors import InputError
+from .formats.blind import BlindResult
 
 
 def expected_verdict(effect: str) -> str:
@@ -36,24 +33,22 @@ def run_trial(seed: int, suite: str = "standard") -> dict[str, Any]:
     from .identify import identify
     from .scenario import draw, record
 
-    t0 = time.perf_counter()
     sc = draw(seed)
     rec = record(sc, suite=suite)
     # --- the diagnosing side: recording only ---
     params = identify(rec).params
-    report = diagnose(rec, params).report
+    gap = diagnose(rec, params).gap
     # --- the scoring side ---
     truth = sc.truth()
-    verdict = report["verdict"]
-    axes = truth["axes"]
-    shrink = [report["heldout"]["shrinkage"][a] for a in axes] if axes else []
+    verdict = gap.verdict
+    axes = list(truth.axes)
+    shrink = [gap.heldout["shrinkage"][a] for a in axes] if axes else []
     return {
         "seed": seed,
-        "truth": {"effect": truth["effect"], "axes": axes, "magnitude": truth["magnitude"]},
+        "truth": {"effect": truth.effect, "axes": axes, "magnitude": truth.magnitude},
         "verdict": {"effect": verdict["effect"], "effects": verdict["effects"], "axes": verdict["axes"]},
-        "right": verdict["effect"] == expected_verdict(truth["effect"]),
+        "right": verdict["effect"] == expected_verdict(truth.effect),
         "heldout_shrinkage_truth_axes": float(np.mean(shrink)) if shrink else None,
-        "seconds": time.perf_counter() - t0,
     }
 
 
@@ -96,8 +91,10 @@ def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 def blind(trials: int, *, start: int = 0, jobs: int = 0, suite: str = "standard",
-          progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+          progress: Callable[[str], None] | None = None) -> BlindResult:
     """Run ``trials`` blind trials with seeds start, start+1, ... on ``jobs`` processes (0: all cores)."""
+    if trials < 1 or jobs < 0 or start < 0:
+        raise InputError(f"blind needs trials >= 1, jobs >= 0 and start >= 0, got {trials}, {jobs}, {start}")
     seeds = list(range(start, start + trials))
     workers = jobs or os.cpu_count() or 1
     results: list[dict[str, Any]] = []
@@ -114,28 +111,4 @@ def blind(trials: int, *, start: int = 0, jobs: int = 0, suite: str = "standard"
                 results.append(res)
                 if progress:
                     progress(f"trial {res['seed']}: {res['truth']['effect']} -> {res['verdict']['effect']}")
-    return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "mbwpipe_version": __version__,
-            "suite": suite, "seeds": [start, start + trials - 1], "score": score(results), "trials": results}
-
-
-def report_markdown(result: dict[str, Any]) -> str:
-    s = result["score"]
-    L = ["# mbwpipe blind check of the diagnosis", "",
-         f"{s['trials']} scenarios (seeds {result['seeds'][0]}-{result['seeds'][1]}), suite `{result['suite']}`.", "",
-         f"- verdicts right: {100 * s['accuracy']:.0f} %",
-         "- false alarms on `none`: " + ("no none trial" if s["false_alarms_on_none"] is None else
-                                          f"{100 * s['false_alarms_on_none']:.0f} % of {s['n_none']}")]
-    hs = s["heldout_shrinkage"]
-    if hs["median"] is not None:
-        L.append(f"- held-out shrinkage when the effect is real: median {100 * hs['median']:.0f} %, quartiles "
-                 f"{100 * hs['quartiles'][0]:.0f}-{100 * hs['quartiles'][1]:.0f} %")
-    L += ["", "## Confusion matrix (rows: truth, columns: verdict)", ""]
-    cols = list(next(iter(s["confusion"].values())).keys())
-    L.append("| truth | " + " | ".join(cols) + " |")
-    L.append("|---|" + "---:|" * len(cols))
-    for t, row in s["confusion"].items():
-        L.append(f"| {t} | " + " | ".join(str(row[c]) for c in cols) + " |")
-    L += ["", "## Smallest effect detected", ""]
-    for eff, v in s["smallest_detected"].items():
-        L.append(f"- {eff}: {v['key']} = {v['value']:.4g} (seed {v['seed']})")
-    return "\n".join(L) + "\n"
+    return BlindResult(suite=suite, seeds=(start, start + trials - 1), score=score(results), trials=tuple(results))

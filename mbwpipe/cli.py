@@ -9,6 +9,7 @@ that ``mbwpipe --help`` stays fast.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 from collections.abc import Callable
@@ -366,27 +367,23 @@ def evaluate(
     quiet: Quiet = False,
 ) -> None:
     """Hysteresis and coupling ratios (Table I) and tracking errors of recordings and run logs."""
-    from ._io import sha256_file, to_json, write_all_atomic
-    from .evaluate import evaluate as run
-    from .evaluate import report_markdown
-    from .formats.recording import read_recording
+    from ._io import to_json, write_all_atomic
+    from .evaluate import evaluate_files
+    from .formats.metrics import metrics_document
+    from .reports import metrics_markdown
 
     for r in recordings:
         _distinct_output(output, r)
         if report is not None:
             _distinct_output(report, r)
-    recs = [(p.name, read_recording(p)) for p in recordings]
-    metrics = run(recs)
-    metrics["recordings"] = [{"name": p.name, "sha256": sha256_file(p), "source": rec.source}
-                             for p, (_, rec) in zip(recordings, recs)]
-    text = to_json(metrics).encode()
-    md = report_markdown(metrics).encode() if report is not None else None
-    write_all_atomic([(output, text)] + ([(report, md or b"")] if report is not None else []))
+    m = evaluate_files(recordings)
+    text = to_json(metrics_document(m)).encode()
+    write_all_atomic([(output, text)] + ([(report, metrics_markdown(m).encode())] if report is not None else []))
     parts = []
-    if "before" in metrics:
+    if m.before is not None:
         parts.append("before: " + ", ".join(f"h/H {k} {v['ratio_pct']:.1f} %" for k, v in
-                                            metrics["before"]["hysteresis"].items() if v["ratio_pct"] is not None))
-    bw = metrics.get("after", {}).get("bouc-wen")
+                                            m.before["hysteresis"].items() if v["ratio_pct"] is not None))
+    bw = (m.after or {}).get("bouc-wen")
     if bw:
         parts.append("after: " + ", ".join(f"h/H {k} {v['ratio_pct']:.2f} %" for k, v in bw["hysteresis"].items()
                                            if v["ratio_pct"] is not None))
@@ -405,6 +402,7 @@ def scenario(
 ) -> None:
     """Draw a blind-test rig scenario from a seed: the recording and, apart, its sealed truth."""
     from ._io import atomic_output, to_json
+    from .formats.truth import truth_document
     from .scenario import draw, record
 
     if output.resolve() == truth.resolve():
@@ -413,7 +411,7 @@ def scenario(
     rec = record(sc, suite=suite)
     with atomic_output(truth) as fh:
         _write_with_rrd(output, rrd, rec)
-        fh.write(to_json(sc.truth()).encode())
+        fh.write(to_json(truth_document(sc.truth())).encode())
     typer.echo(f"{output}: scenario {seed}, {len(rec.experiments)} experiments (truth sealed in {truth})")
 
 
@@ -430,11 +428,13 @@ def diagnose(
     quiet: Quiet = False,
 ) -> None:
     """Where the model misses the data, which unmodelled effect causes it, how far it shrinks once added."""
-    from ._io import sha256_file, to_json, write_all_atomic
+    from ._io import file_provenance, to_json, write_all_atomic
+    from .diagnose import augmented_params_file
     from .diagnose import diagnose as run
-    from .diagnose import report_markdown
-    from .formats.params import ParamsFile, params_to_json, read_params_file
+    from .formats.gap import gap_document
+    from .formats.params import params_to_json, read_params_file
     from .formats.recording import read_recording
+    from .reports import gap_markdown
 
     outs = [p for p in (output, report, augmented) if p is not None]
     if len({p.resolve() for p in outs}) != len(outs):
@@ -444,20 +444,16 @@ def diagnose(
     rec = read_recording(recording)
     doc = read_params_file(params_file)
     res = run(rec, doc.params, progress=_say(quiet))
-    res.report["provenance"] = {"recording": recording.name, "recording_sha256": sha256_file(recording),
-                                "params": params_file.name, "params_sha256": sha256_file(params_file)}
-    texts = [(output, to_json(res.report).encode())]
+    gap = dataclasses.replace(res.gap, provenance=file_provenance(recording=recording, params=params_file))
+    texts = [(output, to_json(gap_document(gap)).encode())]
     if report is not None:
-        texts.append((report, report_markdown(res.report).encode()))
+        texts.append((report, gap_markdown(gap).encode()))
     if augmented is not None:
-        aug = ParamsFile(res.params, fit={}, identifiability={},
-                         provenance={"stage": "diagnose", "mbwpipe_version": __version__,
-                                     "classical": params_file.name, "recording": recording.name},
-                         effects=tuple(e for e in res.effects if e["type"] != "drift"))
+        aug = augmented_params_file(res, classical=params_file.name, recording=recording.name)
         texts.append((augmented, params_to_json(aug).encode()))
     write_all_atomic(texts)
-    v = res.report["verdict"]
-    o = res.report["heldout"]["overall"]
+    v = gap.verdict
+    o = gap.heldout["overall"]
     axes = f" on {', '.join(v['axes'])}" if v["axes"] else ""
     typer.echo(f"{output}: verdict {v['effect']}{axes}; held-out RMS {o['rms_before_um']:.4f} -> "
                f"{o['rms_after_um']:.4f} µm (shrinkage {100 * o['shrinkage']:.0f} %)")
@@ -476,14 +472,13 @@ def blind(
     """Check the diagnosis blind: scenarios with withheld effects, scored against their sealed truth."""
     from ._io import to_json, write_all_atomic
     from .blind import blind as run
-    from .blind import report_markdown
+    from .formats.blind import blind_document
+    from .reports import blind_markdown
 
-    if trials < 1 or jobs < 0:
-        raise InputError("--trials must be >= 1 and --jobs >= 0")
     res = run(trials, start=start, jobs=jobs, progress=_say(quiet))
-    write_all_atomic([(output, to_json(res).encode())]
-                     + ([(report, report_markdown(res).encode())] if report is not None else []))
-    s = res["score"]
+    write_all_atomic([(output, to_json(blind_document(res)).encode())]
+                     + ([(report, blind_markdown(res).encode())] if report is not None else []))
+    s = res.score
     med = s["heldout_shrinkage"]["median"]
     fa = s["false_alarms_on_none"]
     typer.echo(f"{output}: {s['trials']} trials, {100 * s['accuracy']:.0f} % right, false alarms on none "
@@ -519,8 +514,8 @@ def view(
             raise InputError("a diagnosis needs --recording REC.mcap and --params PARAMS.json")
         gap = read_gap(file)
         rec = read_recording(recording)
-        if (list(rec.inputs), list(rec.outputs)) != (gap["inputs"], gap["outputs"]):
-            raise InputError(f"{file.name} diagnoses inputs {gap['inputs']} / outputs {gap['outputs']}, "
+        if (rec.inputs, rec.outputs) != (gap.inputs, gap.outputs):
+            raise InputError(f"{file.name} diagnoses inputs {list(gap.inputs)} / outputs {list(gap.outputs)}, "
                              f"{recording.name} has {list(rec.inputs)} / {list(rec.outputs)}")
         classical = read_params_file(params).params
         aug = read_params_file(augmented) if augmented is not None else None

@@ -50,7 +50,8 @@ from . import __version__
 from ._filters import first_order, second_order
 from .effects import REFERENCE_V
 from .errors import InputError
-from .formats.gap import FORMAT_NAME, FORMAT_VERSION
+from .formats.gap import Gap
+from .formats.params import ParamsFile
 from .formats.recording import Recording
 from .model import BoucWenParams, simulate
 from .paths import turning_points
@@ -256,9 +257,9 @@ def _project(N: FloatArray, A: FloatArray) -> FloatArray:
 
 @dataclass(frozen=True)
 class Diagnosis:
-    """The JSON-serialisable diagnosis (``report``) and the augmented model."""
+    """The diagnosis (``gap``, format ``mbwpipe.gap``) and the augmented model with its effects."""
 
-    report: dict[str, Any]
+    gap: Gap
     params: BoucWenParams
     effects: tuple[dict[str, Any], ...] = field(default_factory=tuple)
 
@@ -389,27 +390,45 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
     design = _build(records, units, params, sigma, excitation)
     choice = _select(design, units, excitation)
     say("how far: held-out gap before and after")
-    report = {
-        "format": FORMAT_NAME,
-        "version": FORMAT_VERSION,
-        "mbwpipe_version": __version__,
-        "inputs": list(rec.inputs),
-        "outputs": list(rec.outputs),
-        "verdict": choice["verdict"],
-        "candidates": choice["candidates"],
-        "where": where,
-        "heldout": _heldout(design, units, records, rec, choice["chosen"], split_note, sigma),
-        "method": {
+    verdict = dict(choice["verdict"])
+    verdict["axes"] = [rec.outputs[i] for i in verdict["axes"]]
+    heldout = _heldout(design, units, records, rec, choice["chosen"], split_note, sigma)
+    aug_params, effects = _augmented(design, units, params, rec, choice["chosen"])
+    gap = Gap(
+        inputs=tuple(rec.inputs), outputs=tuple(rec.outputs), verdict=verdict, candidates=choice["candidates"],
+        where=where, heldout=heldout,
+        method={
             "test": "variable addition with the classical model's parameter sensitivities, leave-one-record-out",
             "accept_fraction": ACCEPT_FRACTION, "second_fraction": SECOND_FRACTION,
             "structured_excess": STRUCTURED, "start_up": "samples before the first turning point are left out",
         },
-    }
-    report["verdict"]["axes"] = [rec.outputs[i] for i in report["verdict"]["axes"]]
-    aug_params, effects = _augmented(design, units, params, rec, choice["chosen"])
-    report["augmented"] = {"effects": list(effects),
-                           "note": "the classical parameters re-adjusted together with the chosen effects"}
-    return Diagnosis(report=report, params=aug_params, effects=tuple(effects))
+        augmented={"effects": list(effects),
+                   "note": "the classical parameters re-adjusted together with the chosen effects"},
+    )
+    return Diagnosis(gap=gap, params=aug_params, effects=tuple(effects))
+
+
+def augmented_params_file(result: Diagnosis, *, classical: str, recording: str) -> ParamsFile:
+    """The augmented model of a diagnosis as a parameter file (format ``mbwpipe.params``).
+
+    Drift is a property of a record, not of the device: it is not carried into the model.
+
+    Parameters
+    ----------
+    result : Diagnosis
+        The diagnosis.
+    classical, recording : str
+        Names of the classical parameter file and of the recording, for the provenance.
+
+    Returns
+    -------
+    ParamsFile
+        The re-adjusted Bouc-Wen parameters with the chosen effects.
+    """
+    return ParamsFile(result.params, fit={}, identifiability={},
+                      provenance={"stage": "diagnose", "mbwpipe_version": __version__,
+                                  "classical": classical, "recording": recording},
+                      effects=tuple(e for e in result.effects if e["type"] != "drift"))
 
 
 # --------------------------------------------------------------------------
@@ -693,44 +712,3 @@ def _augmented(design: _Design, units: Sequence[tuple[int, NDArray[np.bool_]]], 
                             "damping": [modes[i][1] for i in axes], "amplifier_hz": 0.0,
                             "fitted_gain": vals})
     return new, effects
-
-
-def report_markdown(report: dict[str, Any]) -> str:
-    """A Markdown account of a diagnosis for a person."""
-    v = report["verdict"]
-    h = report["heldout"]
-    L = ["# mbwpipe diagnosis: the sim-to-real gap", "",
-         f"**Verdict: `{v['effect']}`**" + (f" on {', '.join(v['axes'])}" if v["axes"] else "")
-         + (f" (with {', '.join(v['effects'][1:])})" if len(v["effects"]) > 1 else ""), "",
-         f"Classical model, leave-one-record-out: residual power {v['classical_cv_power_over_noise']:.2f} x the "
-         f"noise floor; remaining excess after the chosen effects {v['remaining_excess_power_over_noise']:.2f}.", ""]
-    if v.get("structured_remainder"):
-        L += ["A structured residual remains beyond the chosen effects.", ""]
-    L += ["## Which: candidate effects", "", "| candidate | status | explained fraction of the excess |",
-          "|---|---|---:|"]
-    for c, info in report["candidates"].items():
-        frac = info.get("explained_fraction")
-        L.append(f"| {c} | {info['status']} | {'' if frac is None else f'{frac:.2f}'} |")
-    L += ["", "## How far: held-out gap", "", h["note"] + ".", ""]
-    if "split" in h:
-        L += [h["split"] + ".", ""]
-    L += ["| axis | RMS before (µm) | RMS after (µm) | before (% of range) | after (% of range) | shrinkage |",
-          "|---|---:|---:|---:|---:|---:|"]
-    for ax in report["outputs"]:
-        L.append(f"| {ax} | {h['rms_before_um'][ax]:.4f} | {h['rms_after_um'][ax]:.4f} | "
-                 f"{h['rms_before_pct'][ax]:.3f} | {h['rms_after_pct'][ax]:.3f} | {100 * h['shrinkage'][ax]:.0f} % |")
-    o = h["overall"]
-    L.append(f"| all | {o['rms_before_um']:.4f} | {o['rms_after_um']:.4f} | | | {100 * o['shrinkage']:.0f} % |")
-    L += ["", f"Held out: {', '.join(h['records'])}.", "", "## Where: residual of the classical model", "",
-          "RMS per transfer and segment class, in µm (and in noise floors).", ""]
-    for key, cells in report["where"]["segments"].items():
-        row = ", ".join(f"{cls} {c['rms_um']:.3f} ({c['rms_over_noise']:.1f})" for cls, c in cells.items())
-        L.append(f"- **{key}**: {row}")
-    nf = report["where"]["noise_floor_um"]
-    L += ["", "Noise floor: " + ", ".join(f"{k} {1000 * x:.1f} nm" for k, x in nf.items()) + ".", ""]
-    if report["augmented"]["effects"]:
-        L += ["## Augmented model", "", "```json"]
-        import json
-
-        L += [json.dumps(report["augmented"]["effects"], indent=1), "```", ""]
-    return "\n".join(L)

@@ -24,22 +24,24 @@ from the signals (which inputs or references move), never from their names.
 
 from __future__ import annotations
 
+import dataclasses
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from . import __version__
+from ._io import sha256_file
 from .errors import InputError
-from .formats.recording import Experiment, Recording
+from .formats.metrics import Metrics
+from .formats.recording import Experiment, Recording, read_recording
 from .paths import external_loops, turning_points
 
 FloatArray = NDArray[np.float64]
 N_BINS = 100
-FORMAT_NAME = "mbwpipe.metrics"
-FORMAT_VERSION = 1
 
 #: Table I of Habineza et al. 2015 (IEEE TCST), in % (before, after).
 #: "x<-y" is the paper's H^x_{U_y} / H^x_{U_x}.  (The paper prints
@@ -144,8 +146,24 @@ def _tracking(e: Experiment, outputs: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def evaluate(recordings: Sequence[tuple[str, Recording]]) -> dict[str, Any]:
-    """All figures of the recordings (name, recording) as a JSON-serialisable dict (format ``mbwpipe.metrics``)."""
+def evaluate(recordings: Sequence[tuple[str, Recording]]) -> Metrics:
+    """All figures of the recordings (see the module docstring).
+
+    Parameters
+    ----------
+    recordings : sequence of (str, Recording)
+        Named characterisation recordings and/or run logs, all with the same inputs and outputs.
+
+    Returns
+    -------
+    Metrics
+        The sections the recordings give (format ``mbwpipe.metrics``); ``recordings`` is left empty.
+
+    Raises
+    ------
+    InputError
+        No recording, recordings of different devices, or a recording with nothing to evaluate.
+    """
     if not recordings:
         raise InputError("no recording to evaluate")
     first = recordings[0][1]
@@ -168,14 +186,6 @@ def evaluate(recordings: Sequence[tuple[str, Recording]]) -> dict[str, Any]:
             )
         open_loop += mine_open
         runs += mine_runs
-    result: dict[str, Any] = {
-        "format": FORMAT_NAME,
-        "version": FORMAT_VERSION,
-        "mbwpipe_version": __version__,
-        "inputs": list(inputs),
-        "outputs": list(outputs),
-        "definitions": "paper Sec. VI-C; branches binned in %d bins of the abscissa" % N_BINS,
-    }
     # before: one-input open-loop experiments, external loop of each input
     single = [e for e in open_loop if len(moved[id(e)]) == 1]
     loops = {}
@@ -184,8 +194,7 @@ def evaluate(recordings: Sequence[tuple[str, Recording]]) -> dict[str, Any]:
         chosen = external_loops(mine, j, lambda e: (e.t, e.U))
         if chosen:
             loops[j] = chosen[0]
-    if loops:
-        result["before"] = _transfer_table(loops, "U", outputs, inputs)
+    before = _transfer_table(loops, "U", outputs, inputs) if loops else None
     # after: runs with a reference moving on one axis only, per compensator
     after: dict[str, dict[int, Experiment]] = {}
     tracking: dict[str, dict[str, Any]] = {}
@@ -202,24 +211,40 @@ def evaluate(recordings: Sequence[tuple[str, Recording]]) -> dict[str, Any]:
         tracking.setdefault(ref, {})[comp] = _tracking(e, outputs)
         if "loop_closure" in e.info:
             closure[ref] = e.info["loop_closure"]
-    if after:
-        result["after"] = {c: _transfer_table(lp, "R", outputs, outputs) for c, lp in after.items()}
-    if tracking:
-        result["tracking"] = tracking
-    if closure:
-        result["loop_closure"] = closure
-    if saturation:
-        result["saturated_samples"] = saturation
+    after_tables = {c: _transfer_table(lp, "R", outputs, outputs) for c, lp in after.items()} or None
+    table1 = None
     if set(outputs) == {"x", "y", "z"} and set(inputs) == {"x", "y", "z"}:
-        result["table1"] = _table1(result)
-    return result
+        table1 = tuple(_table1(before or {}, after_tables or {}))
+    return Metrics(inputs=tuple(inputs), outputs=tuple(outputs),
+                   definitions="paper Sec. VI-C; branches binned in %d bins of the abscissa" % N_BINS,
+                   before=before, after=after_tables, tracking=tracking or None, loop_closure=closure or None,
+                   saturated_samples=saturation or None, table1=table1)
 
 
-def _table1(result: dict[str, Any]) -> list[dict[str, Any]]:
+def evaluate_files(paths: Sequence[str | os.PathLike[str]]) -> Metrics:
+    """Read the recordings ``paths`` and evaluate them; the metrics name each file with its SHA-256.
+
+    Parameters
+    ----------
+    paths : sequence of path-like
+        Recordings and/or run logs (``mbwpipe.recording`` MCAP files).
+
+    Returns
+    -------
+    Metrics
+        As :func:`evaluate`, with ``recordings`` filled in.
+    """
+    files = [Path(p) for p in paths]
+    recs = [(p.name, read_recording(p)) for p in files]
+    m = evaluate(recs)
+    return dataclasses.replace(m, recordings=tuple({"name": p.name, "sha256": sha256_file(p), "source": rec.source}
+                                                   for p, (_, rec) in zip(files, recs)))
+
+
+def _table1(before: dict[str, Any], after_tables: dict[str, Any]) -> list[dict[str, Any]]:
     rows = []
-    after = result.get("after", {}).get("bouc-wen", {})
-    aug = result.get("after", {}).get("augmented", {})
-    before = result.get("before", {})
+    after = after_tables.get("bouc-wen", {})
+    aug = after_tables.get("augmented", {})
     for group in ("hysteresis", "coupling"):
         for key, (pb, pa) in PAPER_TABLE_I[group].items():
             ob = before.get(group, {}).get(key, {}).get("ratio_pct")
@@ -235,61 +260,3 @@ def _table1(result: dict[str, Any]) -> list[dict[str, Any]]:
                          "diff_after_pp": None if oa is None else oa - pa,
                          "ours_after_augmented_pct": aug.get(group, {}).get(key, {}).get("ratio_pct")})
     return rows
-
-
-def _f(v: float | None, fmt: str = "{:.2f}") -> str:
-    return "–" if v is None else fmt.format(v)
-
-
-def report_markdown(metrics: dict[str, Any], *, title: str = "mbwpipe evaluation") -> str:
-    """A Markdown report: Table I side by side with the paper, tracking errors, loop closure."""
-    L = [f"# {title}", ""]
-    if "table1" in metrics:
-        L += ["## Table I: hysteresis and coupling amplitudes (%)", "",
-              f"Paper: {PAPER_SOURCE}. Ours: this run's recordings, compensator `bouc-wen`.", "",
-              "| measure | transfer | paper before | ours before | Δ (pp) | paper after | ours after | Δ (pp) "
-              "| ours after, 0.1 µm | ours after, augmented |",
-              "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-        for r in metrics["table1"]:
-            L.append(f"| {r['measure']} | {r['transfer']} | {r['paper_before_pct']:.1f} | {_f(r['ours_before_pct'])} | "
-                     f"{_f(r['diff_before_pp'], '{:+.2f}')} | {r['paper_after_pct']:.1f} | "
-                     f"{_f(r['ours_after_pct'])} | {_f(r['diff_after_pp'], '{:+.2f}')} | "
-                     f"{_f(r['ours_after_at_paper_resolution_pct'], '{:.1f}')} | "
-                     f"{_f(r.get('ours_after_augmented_pct'))} |")
-        L += ["", "Column *0.1 µm* rounds h, H_cpl and H to 0.1 µm as the paper prints them (its 0.0 entries "
-              "mean below 0.05 µm); *augmented* is the compensator with the diagnosed effects (mbwpipe "
-              "diagnose), beyond the paper.", ""]
-    for label, block in [("before compensation", metrics.get("before"))] + [
-            (f"after compensation: `{c}`", b) for c, b in metrics.get("after", {}).items()]:
-        if not block:
-            continue
-        L += [f"## Loops {label}", "", "| transfer | h or H_cpl (µm) | H (µm) | ratio (%) |", "|---|---:|---:|---:|"]
-        for out, v in block["hysteresis"].items():
-            L.append(f"| hysteresis {out} | {_f(v['h_um'], '{:.3f}')} | {_f(v['H_um'], '{:.3f}')} | "
-                     f"{_f(v['ratio_pct'])} |")
-        for key, v in block["coupling"].items():
-            L.append(f"| coupling {key} | {_f(v['H_cpl_um'], '{:.3f}')} | {_f(v['H_um'], '{:.3f}')} | "
-                     f"{_f(v['ratio_pct'])} |")
-        L.append("")
-    if "tracking" in metrics:
-        L += ["## Tracking error (y - y_ref)", "",
-              "| reference | compensator | axis | RMS (µm) | RMS (% of range) | max (µm) | max (% of range) |",
-              "|---|---|---|---:|---:|---:|---:|"]
-        for ref, comps in metrics["tracking"].items():
-            for comp, axes in comps.items():
-                for ax, v in axes.items():
-                    L.append(f"| {ref} | {comp} | {ax} | {v['rms_um']:.4f} | {_f(v['rms_pct'], '{:.3f}')} | "
-                             f"{v['max_um']:.4f} | {_f(v['max_pct'], '{:.3f}')} |")
-        L.append("")
-    if "loop_closure" in metrics:
-        L += ["## Closing the algebraic loop U -> H(U) -> U", "",
-              "Model tracking error (plant = model, no noise) of the two ways to close the loop:", "",
-              "| reference | exact: RMS / max (µm) | previous-step state: RMS / max (µm) |", "|---|---:|---:|"]
-        for ref, v in metrics["loop_closure"].items():
-            L.append(f"| {ref} | {v['exact_model_rms_um']:.2e} / {v['exact_model_max_um']:.2e} | "
-                     f"{v['previous_model_rms_um']:.2e} / {v['previous_model_max_um']:.2e} |")
-        L.append("")
-    sat = {k: v for k, v in metrics.get("saturated_samples", {}).items() if v}
-    L += ["## Amplifier saturation", "", (", ".join(f"{k}: {v} samples" for k, v in sat.items())
-                                          if sat else "No command reached the amplifier limits."), ""]
-    return "\n".join(L)

@@ -24,12 +24,11 @@ from .characterize import characterize
 from .errors import InputError
 from .formats.recording import Recording
 from .formats.rig import load_rig, parse_rig
+from .formats.truth import Truth
 
 LIBRARY = ("creep", "dynamics", "asymmetry", "drift")
 OPEN_SET = ("play",)
 CHOICES = ("none", *LIBRARY, *OPEN_SET)
-TRUTH_FORMAT = "mbwpipe.truth"
-TRUTH_VERSION = 1
 
 #: (key, low, high) of the drawn magnitude per effect, log-uniform; the rest at the effect's defaults.
 RANGES: dict[str, tuple[str, float, float]] = {
@@ -49,19 +48,10 @@ class Scenario:
     magnitude: dict[str, Any]
     rig_text: str
 
-    def truth(self) -> dict[str, Any]:
-        return {
-            "format": TRUTH_FORMAT,
-            "version": TRUTH_VERSION,
-            "sealed": True,
-            "note": "scorer only: no diagnosing code reads this file",
-            "mbwpipe_version": __version__,
-            "seed": self.seed,
-            "effect": self.effect,
-            "axes": list(self.axes),
-            "magnitude": self.magnitude,
-            "rig_toml": self.rig_text,
-        }
+    def truth(self) -> Truth:
+        """The sealed truth of the scenario (format ``mbwpipe.truth``), for a scorer only."""
+        return Truth(seed=self.seed, effect=self.effect, axes=self.axes, magnitude=self.magnitude,
+                     rig_toml=self.rig_text)
 
 
 def _perturbed(text: str, rng: np.random.Generator, rel: float) -> str:

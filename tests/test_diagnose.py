@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 
 import numpy as np
@@ -16,14 +17,18 @@ from mbwpipe.characterize import characterize
 from mbwpipe.cli import app
 from mbwpipe.diagnose import VERDICTS, diagnose
 from mbwpipe.errors import InputError
+from mbwpipe.formats.gap import gap_document
 from mbwpipe.formats.params import read_params_file
+from mbwpipe.formats.recording import Recording
 from mbwpipe.formats.rig import load_rig, parse_rig
 from mbwpipe.identify import identify
 from mbwpipe.ingest import ingest
 from mbwpipe.scenario import draw, record
 
 
+@functools.cache
 def diagnosed(seed):
+    """The scenario of ``seed``, its recording, the classical model and the diagnosis (computed once a session)."""
     sc = draw(seed)
     rec = record(sc)
     params = identify(rec).params
@@ -33,11 +38,11 @@ def diagnosed(seed):
 @pytest.mark.parametrize("seed", [1, 4, 6, 0, 2, 11])  # none, creep, dynamics, asymmetry, drift, play
 def test_verdicts_on_scenarios(seed):
     sc, _, _, d = diagnosed(seed)
-    v = d.report["verdict"]
+    v = d.gap.verdict
     assert v["effect"] == expected_verdict(sc.effect), (sc.effect, sc.axes, v)
     if sc.effect in ("creep", "dynamics", "asymmetry", "drift"):
         assert set(v["axes"]) <= {"x", "y", "z"} and set(sc.axes) & set(v["axes"])
-        shrink = np.mean([d.report["heldout"]["shrinkage"][a] for a in sc.axes])
+        shrink = np.mean([d.gap.heldout["shrinkage"][a] for a in sc.axes])
         assert shrink > 0.2
     if sc.effect == "none":
         assert d.effects == ()
@@ -45,7 +50,7 @@ def test_verdicts_on_scenarios(seed):
 
 def test_output_contract():
     _, rec, _, d = diagnosed(4)
-    r = json.loads(json.dumps(d.report))  # JSON-serialisable
+    r = json.loads(json.dumps(gap_document(d.gap)))  # JSON-serialisable
     assert r["format"] == "mbwpipe.gap" and r["version"] == 1
     assert r["verdict"]["effect"] in VERDICTS and isinstance(r["verdict"]["axes"], list)
     h = r["heldout"]
@@ -78,10 +83,10 @@ def test_insufficient_excitation_without_holds_or_fast_records():
     rig = load_rig("pt230_94_noise")
     rec = characterize(rig, suite="paper")
     d = diagnose(rec, identify(rec).params)
-    c = d.report["candidates"]
+    c = d.gap.candidates
     assert c["creep"]["status"] == "insufficient excitation"
     assert c["dynamics"]["status"] == "insufficient excitation"
-    assert d.report["verdict"]["effect"] == "none"
+    assert d.gap.verdict["effect"] == "none"
 
 
 def test_single_measured_sine(tmp_path):
@@ -93,9 +98,9 @@ def test_single_measured_sine(tmp_path):
     pd.DataFrame({"t": t, "u_x": u, "y_x": y}).to_csv(tmp_path / "sine.csv", index=False)
     rec = ingest([tmp_path / "sine.csv"])
     d = diagnose(rec, identify(rec).params)
-    h = d.report["heldout"]
+    h = d.gap.heldout
     assert "last 30 %" in h["split"] and len(h["records"]) == 2
-    assert d.report["verdict"]["effect"] == "none"  # model = data up to noise
+    assert d.gap.verdict["effect"] == "none"  # model = data up to noise
     assert h["rms_before_um"]["x"] == pytest.approx(0.01, rel=0.3)
 
 
@@ -123,9 +128,41 @@ def test_score_by_hand():
     assert s["smallest_detected"]["creep"]["value"] == 0.01
 
 
-def test_blind_trial_reads_truth_only_after_diagnosis():
+def test_blind_trial_reads_truth_only_after_diagnosis(monkeypatch):
+    import mbwpipe.diagnose
+    import mbwpipe.scenario
+
+    calls: list[str] = []
+    seen: list[Recording] = []
+    real_diagnose, real_truth = mbwpipe.diagnose.diagnose, mbwpipe.scenario.Scenario.truth
+
+    def spy_diagnose(rec, params, **kw):
+        calls.append("diagnose")
+        seen.append(rec)
+        return real_diagnose(rec, params, **kw)
+
+    def spy_truth(self):
+        calls.append("truth")
+        return real_truth(self)
+
+    monkeypatch.setattr(mbwpipe.diagnose, "diagnose", spy_diagnose)
+    monkeypatch.setattr(mbwpipe.scenario.Scenario, "truth", spy_truth)
     tr = run_trial(4)
+    assert calls == ["diagnose", "truth"]  # the truth is read once, after the diagnosis
+    # the diagnoser saw a recording without the rig file or any trace of the effect
+    assert seen[0].rig_config is None and "creep" not in json.dumps(seen[0].provenance)
     assert tr["truth"]["effect"] == "creep" and tr["right"]
+
+
+def test_blind_result_is_byte_reproducible_and_reads_back(tmp_path):
+    from mbwpipe.blind import blind
+    from mbwpipe.formats.blind import read_blind, write_blind
+
+    a, b = blind(1, start=1, jobs=1), blind(1, start=1, jobs=1)
+    write_blind(tmp_path / "a.json", a)
+    write_blind(tmp_path / "b.json", b)
+    assert (tmp_path / "a.json").read_bytes() == (tmp_path / "b.json").read_bytes()
+    assert read_blind(tmp_path / "a.json") == a
 
 
 def test_cli_diagnose_and_blind(tmp_path):
@@ -164,11 +201,11 @@ def test_augmented_compensator_beats_the_classical_on_the_realistic_rig():
                         baseline=None)
     m = evaluate([("char", rec), ("classical", classical), ("augmented", augmented)])
     for axis in ("x", "y", "z"):
-        assert m["after"]["augmented"]["hysteresis"][axis]["ratio_pct"] < \
-            0.7 * m["after"]["bouc-wen"]["hysteresis"][axis]["ratio_pct"]
-    worst = lambda c: max(v["ratio_pct"] for v in m["after"][c]["coupling"].values())
+        assert m.after["augmented"]["hysteresis"][axis]["ratio_pct"] < \
+            0.7 * m.after["bouc-wen"]["hysteresis"][axis]["ratio_pct"]
+    worst = lambda c: max(v["ratio_pct"] for v in m.after[c]["coupling"].values())
     assert worst("augmented") < worst("bouc-wen")
-    lis = m["tracking"]["lissajous"]
+    lis = m.tracking["lissajous"]
     for axis in ("x", "y"):
         assert lis["augmented"][axis]["rms_pct"] < 0.5 * lis["bouc-wen"][axis]["rms_pct"]
 
@@ -187,5 +224,5 @@ def test_rectangular_systems(n, k):
     rig = parse_rig(rect_rig(n, k, seed=3, noise=0.02).text + '\n[[effects]]\ntype = "creep"\ngain_per_decade = 0.01\n')
     rec = characterize(rig, suite="standard")
     d = diagnose(rec, identify(rec).params)
-    assert d.report["verdict"]["effect"] == "creep"
-    assert d.report["heldout"]["overall"]["shrinkage"] > 0.5
+    assert d.gap.verdict["effect"] == "creep"
+    assert d.gap.heldout["overall"]["shrinkage"] > 0.5

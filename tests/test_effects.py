@@ -153,7 +153,7 @@ def test_classical_pipeline_on_the_realistic_rig_lands_near_the_paper():
     rec = characterize(rig, suite="standard")
     res = identify(rec)
     run = run_log(res.params, builtin("triangles", res.params), rig, CompensateOptions(), baseline=None)
-    after = evaluate([("char", rec), ("run", run)])["after"]["bouc-wen"]
+    after = evaluate([("char", rec), ("run", run)]).after["bouc-wen"]
     hyst = [v["ratio_pct"] for v in after["hysteresis"].values()]
     coup = [v["ratio_pct"] for v in after["coupling"].values()]
     # the paper's "after" column: 0-2.5 % residual hysteresis, couplings 0-8.3 %

@@ -49,15 +49,15 @@ def test_coupling_ratio_by_hand():
     e2 = Experiment("two", T, np.column_stack([z, x]), np.column_stack([0.0 * x, 0.1 * x]))
     m = evaluate([("r", Recording(("a", "b"), ("a", "b"), (e1, e2)))])
     # coupling b<-a: range of y_b under U_a (2 µm) over range of y_b under U_b (20 µm)
-    assert m["before"]["coupling"]["b<-a"]["ratio_pct"] == pytest.approx(10.0, rel=0.02)
-    assert m["before"]["coupling"]["a<-b"]["ratio_pct"] == pytest.approx(0.0, abs=1e-9)
-    assert m["before"]["hysteresis"]["a"]["ratio_pct"] == pytest.approx(0.0, abs=1e-9)
+    assert m.before["coupling"]["b<-a"]["ratio_pct"] == pytest.approx(10.0, rel=0.02)
+    assert m.before["coupling"]["a<-b"]["ratio_pct"] == pytest.approx(0.0, abs=1e-9)
+    assert m.before["hysteresis"]["a"]["ratio_pct"] == pytest.approx(0.0, abs=1e-9)
 
 
 def test_table1_before_reproduces_the_paper(ideal_rec):
     m = evaluate([("char", ideal_rec)])
     for axis, (before, _) in PAPER_TABLE_I["hysteresis"].items():
-        assert m["before"]["hysteresis"][axis]["ratio_pct"] == pytest.approx(before, abs=1.5)
+        assert m.before["hysteresis"][axis]["ratio_pct"] == pytest.approx(before, abs=1.5)
 
 
 @pytest.fixture(scope="module")
@@ -67,24 +67,24 @@ def ideal_metrics(ideal_rig, ideal_rec, ideal_fit):
 
 
 def test_ideal_rig_after_compensation(ideal_metrics):
-    after = ideal_metrics["after"]["bouc-wen"]
+    after = ideal_metrics.after["bouc-wen"]
     for v in after["hysteresis"].values():
         assert v["ratio_pct"] < 0.2
     for v in after["coupling"].values():
         assert v["ratio_pct"] < 0.2
-    lis = ideal_metrics["tracking"]["lissajous"]
+    lis = ideal_metrics.tracking["lissajous"]
     for axis in ("x", "y"):
         assert lis["bouc-wen"][axis]["rms_pct"] < 0.2
         assert lis["linear"][axis]["rms_pct"] > 10 * lis["bouc-wen"][axis]["rms_pct"]
     # the baseline keeps its hysteresis
-    assert ideal_metrics["after"]["linear"]["hysteresis"]["x"]["ratio_pct"] > 10
-    assert len(ideal_metrics["table1"]) == 9
+    assert ideal_metrics.after["linear"]["hysteresis"]["x"]["ratio_pct"] > 10
+    assert len(ideal_metrics.table1) == 9
 
 
 def test_noisy_rig_at_least_as_good_as_the_paper(noisy_rig, noisy_rec, noisy_fit):
     run = run_log(noisy_fit.params, builtin("triangles", noisy_fit.params), noisy_rig, CompensateOptions())
     m = evaluate([("char", noisy_rec), ("run", run)])
-    for row in m["table1"]:
+    for row in m.table1:
         # compared at the paper's printed resolution (0.1 µm)
         assert row["ours_after_at_paper_resolution_pct"] <= row["paper_after_pct"] + 1e-9, row
 
@@ -98,8 +98,8 @@ def test_lab_recording_hysteresis(tmp_path):
     y = simulate(p, u[:, None])[:, 0]
     pd.DataFrame({"t": t, "u_x": u, "y_x": y}).to_csv(tmp_path / "sine.csv", index=False)
     m = evaluate([("lab", ingest([tmp_path / "sine.csv"]))])
-    assert 5 < m["before"]["hysteresis"]["x"]["ratio_pct"] < 30
-    assert "table1" not in m
+    assert 5 < m.before["hysteresis"]["x"]["ratio_pct"] < 30
+    assert m.table1 is None
 
 
 def test_recording_without_anything_to_evaluate(ideal_rec):

@@ -1,4 +1,4 @@
-"""The diagnosis file (``mbwpipe.gap``, JSON): what diagnose found, and its reader.
+"""The diagnosis file (``mbwpipe.gap``, JSON): what diagnose found, its writer and its reader.
 
 Format ``mbwpipe.gap`` version 1 (written by :func:`mbwpipe.diagnose.diagnose`)::
 
@@ -6,35 +6,92 @@ Format ``mbwpipe.gap`` version 1 (written by :func:`mbwpipe.diagnose.diagnose`):
       "format": "mbwpipe.gap", "version": 1, "mbwpipe_version": "...",
       "inputs": [...], "outputs": [...],
       "verdict": {"effect": ..., "effects": [...], "axes": [...], ...},
-      "candidates": {...}, "heldout": {...}, "where": {...},
-      "augmented": {...}, "provenance": {...}
+      "candidates": {NAME: {"status", "explained_fraction", ...}},
+      "where": {"segments", "frequency_bands_hz", "band_rms_um", "rate_bins_v_per_s", "rate_rms_um",
+                "noise_floor_um"},
+      "heldout": {"rms_before_um", "rms_after_um", "shrinkage", "overall", "records", "note", ...},
+      "method": {...}, "augmented": {"effects": [...], "note": ...}, "provenance": {...}
     }
 
-Readers accept versions up to ``FORMAT_VERSION`` and reject a file without
-the keys every version has.
+RMS in µm, rates in V/s, bands in Hz.  Readers accept versions up to
+``FORMAT_VERSION`` and reject newer ones and files without the keys every
+version has.
 """
 
 from __future__ import annotations
 
 import os
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
-from .._io import read_json_document
-from ..errors import FormatError
+from .. import __version__
+from ._document import document, read_document, write_document
 
 FORMAT_NAME = "mbwpipe.gap"
 FORMAT_VERSION = 1
-REQUIRED = ("inputs", "outputs", "verdict", "heldout", "where")
 
 
-def read_gap(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read and validate a diagnosis file (format name, version, the keys every version has)."""
-    p = Path(path)
-    body = read_json_document(p, FORMAT_NAME, FORMAT_VERSION, "diagnosis")
-    missing = [k for k in REQUIRED if k not in body]
-    if missing:
-        raise FormatError(f"{p}: diagnosis file lacks {', '.join(missing)}")
-    if not isinstance(body["verdict"], dict) or "effect" not in body["verdict"]:
-        raise FormatError(f"{p}: diagnosis file has no verdict.effect")
-    return body
+@dataclass(frozen=True, kw_only=True)
+class Gap:
+    """A diagnosis: where the classical model misses, which effect, how far it shrinks.
+
+    Parameters
+    ----------
+    inputs, outputs : tuple of str
+        Input and output names of the diagnosed recording.
+    verdict : dict
+        ``effect`` (the dominant one), ``effects``, ``axes`` and the figures behind them.
+    candidates : dict
+        Per candidate effect: its status and the fraction of the excess residual power it explains.
+    where : dict
+        The classical residual by segment class, frequency band and rate, and the noise floor (µm).
+    heldout : dict
+        Held-out RMS before and after the chosen effects (µm, % of range) and the shrinkage.
+    method : dict
+        The test and its thresholds.
+    augmented : dict
+        The chosen effects with their fitted parameters.
+    provenance : dict or None
+        The recording and parameter files (names, SHA-256), when written by the command line.
+    mbwpipe_version : str
+        The version that wrote the diagnosis.
+    """
+
+    mbwpipe_version: str = __version__
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    verdict: dict[str, Any]
+    candidates: dict[str, Any]
+    where: dict[str, Any]
+    heldout: dict[str, Any]
+    method: dict[str, Any]
+    augmented: dict[str, Any]
+    provenance: dict[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.verdict, dict) or "effect" not in self.verdict:
+            raise ValueError("no verdict.effect")
+        for name in ("candidates", "where", "heldout", "method", "augmented"):
+            if not isinstance(getattr(self, name), dict):
+                raise ValueError(f"{name} must be an object")
+
+
+def gap_document(g: Gap) -> dict[str, Any]:
+    """The JSON document of ``g`` (format ``mbwpipe.gap``)."""
+    return document(g, FORMAT_NAME, FORMAT_VERSION)
+
+
+def write_gap(path: str | os.PathLike[str], g: Gap) -> None:
+    """Write a diagnosis file atomically."""
+    write_document(path, g, FORMAT_NAME, FORMAT_VERSION)
+
+
+def read_gap(path: str | os.PathLike[str]) -> Gap:
+    """Read and validate a diagnosis file (format name, version, the keys every version has).
+
+    Raises
+    ------
+    FormatError
+        Not a diagnosis file, a newer version, or missing/unknown keys.
+    """
+    return read_document(Gap, path, FORMAT_NAME, FORMAT_VERSION, "diagnosis")

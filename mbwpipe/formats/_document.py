@@ -1,0 +1,125 @@
+"""Versioned JSON documents as frozen dataclasses: the one mapping used by every JSON result format.
+
+A document is ``{"format": NAME, "version": V, <fields>}``, its fields in
+the order the (keyword-only) dataclass declares them, ``mbwpipe_version``
+among them.  Fields whose value is
+``None`` are left out (an optional section that a run did not produce);
+tuples are written as JSON lists and read back as tuples.  The formats
+(:mod:`.metrics`, :mod:`.gap`, :mod:`.blind`, :mod:`.truth`) declare their
+dataclass, name and version, and call :func:`document` and
+:func:`from_document`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any, TypeVar
+
+from .._io import read_json_document, to_json, write_bytes_atomic
+from ..errors import FormatError
+
+T = TypeVar("T")
+HEADER = ("format", "version")
+
+
+def document(obj: Any, format_name: str, version: int) -> dict[str, Any]:
+    """The JSON document of the dataclass instance ``obj``.
+
+    Parameters
+    ----------
+    obj : dataclass instance
+        Its fields are the document's keys after ``format`` and ``version``.
+    format_name : str
+        The format's name, e.g. ``"mbwpipe.metrics"``.
+    version : int
+        The format version written.
+
+    Returns
+    -------
+    dict
+        ``format``, ``version``, then the fields in declaration order (``None`` left out, tuples as lists).
+    """
+    body: dict[str, Any] = {"format": format_name, "version": version}
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if value is None:
+            continue
+        body[f.name] = list(value) if isinstance(value, tuple) else value
+    return body
+
+
+def from_document(cls: type[T], body: dict[str, Any], origin: object, what: str) -> T:
+    """The dataclass ``cls`` from a JSON document read by :func:`read_document`.
+
+    Parameters
+    ----------
+    cls : type
+        A frozen, keyword-only dataclass.
+    body : dict
+        The parsed document (format and version already checked).
+    origin : object
+        Names the file in errors.
+    what : str
+        The kind of file, in errors (``"metrics"``, ``"diagnosis"``).
+
+    Returns
+    -------
+    cls instance
+
+    Raises
+    ------
+    FormatError
+        For a missing required field or an unknown one.
+    """
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(body) - set(fields) - set(HEADER))
+    if unknown:
+        raise FormatError(f"{origin}: {what} file has unknown keys {', '.join(unknown)}")
+    required = [n for n, f in fields.items() if f.default is dataclasses.MISSING
+                and f.default_factory is dataclasses.MISSING]
+    missing = [n for n in required if n not in body]
+    if missing:
+        raise FormatError(f"{origin}: {what} file lacks {', '.join(missing)}")
+    kwargs: dict[str, Any] = {}
+    for name, f in fields.items():
+        if name not in body:
+            continue
+        value = body[name]
+        if str(f.type).startswith("tuple") and isinstance(value, list):
+            value = tuple(value)
+        kwargs[name] = value
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise FormatError(f"{origin}: invalid {what} file ({exc})") from None
+
+
+def read_document(cls: type[T], path: str | os.PathLike[str], format_name: str, version: int, what: str) -> T:
+    """Read, check and convert a versioned JSON document (see :func:`from_document`).
+
+    Parameters
+    ----------
+    cls : type
+        The format's dataclass.
+    path : path-like
+        The file.
+    format_name : str
+        Expected ``format`` value.
+    version : int
+        Newest version this reader reads.
+    what : str
+        The kind of file, in errors.
+
+    Returns
+    -------
+    cls instance
+    """
+    p = Path(path)
+    return from_document(cls, read_json_document(p, format_name, version, what), p, what)
+
+
+def write_document(path: str | os.PathLike[str], obj: Any, format_name: str, version: int) -> None:
+    """Write ``obj`` as its JSON document, atomically (:func:`mbwpipe._io.write_bytes_atomic`)."""
+    write_bytes_atomic(path, to_json(document(obj, format_name, version)).encode())

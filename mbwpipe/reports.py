@@ -1,0 +1,174 @@
+"""Reports for people: the Markdown account of each result file (metrics, diagnosis, blind check).
+
+Each function takes the result as its file format's dataclass and returns
+Markdown text; the figures are those of the file, formatted, nothing new is
+computed here.
+"""
+
+from __future__ import annotations
+
+import json
+
+from .evaluate import PAPER_SOURCE
+from .formats.blind import BlindResult, blind_document
+from .formats.gap import Gap, gap_document
+from .formats.metrics import Metrics, metrics_document
+
+
+def _f(v: float | None, fmt: str = "{:.2f}") -> str:
+    return "–" if v is None else fmt.format(v)
+
+
+def metrics_markdown(m: Metrics, *, title: str = "mbwpipe evaluation") -> str:
+    """The evaluation for a person: Table I side by side with the paper, loops, tracking errors, loop closure.
+
+    Parameters
+    ----------
+    m : Metrics
+        The figures of :func:`mbwpipe.evaluate.evaluate`.
+    title : str
+        The report's heading.
+
+    Returns
+    -------
+    str
+        Markdown text.
+    """
+    metrics = metrics_document(m)
+    L = [f"# {title}", ""]
+    if "table1" in metrics:
+        L += ["## Table I: hysteresis and coupling amplitudes (%)", "",
+              f"Paper: {PAPER_SOURCE}. Ours: this run's recordings, compensator `bouc-wen`.", "",
+              "| measure | transfer | paper before | ours before | Δ (pp) | paper after | ours after | Δ (pp) "
+              "| ours after, 0.1 µm | ours after, augmented |",
+              "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for r in metrics["table1"]:
+            L.append(f"| {r['measure']} | {r['transfer']} | {r['paper_before_pct']:.1f} | {_f(r['ours_before_pct'])} | "
+                     f"{_f(r['diff_before_pp'], '{:+.2f}')} | {r['paper_after_pct']:.1f} | "
+                     f"{_f(r['ours_after_pct'])} | {_f(r['diff_after_pp'], '{:+.2f}')} | "
+                     f"{_f(r['ours_after_at_paper_resolution_pct'], '{:.1f}')} | "
+                     f"{_f(r.get('ours_after_augmented_pct'))} |")
+        L += ["", "Column *0.1 µm* rounds h, H_cpl and H to 0.1 µm as the paper prints them (its 0.0 entries "
+              "mean below 0.05 µm); *augmented* is the compensator with the diagnosed effects (mbwpipe "
+              "diagnose), beyond the paper.", ""]
+    for label, block in [("before compensation", metrics.get("before"))] + [
+            (f"after compensation: `{c}`", b) for c, b in metrics.get("after", {}).items()]:
+        if not block:
+            continue
+        L += [f"## Loops {label}", "", "| transfer | h or H_cpl (µm) | H (µm) | ratio (%) |", "|---|---:|---:|---:|"]
+        for out, v in block["hysteresis"].items():
+            L.append(f"| hysteresis {out} | {_f(v['h_um'], '{:.3f}')} | {_f(v['H_um'], '{:.3f}')} | "
+                     f"{_f(v['ratio_pct'])} |")
+        for key, v in block["coupling"].items():
+            L.append(f"| coupling {key} | {_f(v['H_cpl_um'], '{:.3f}')} | {_f(v['H_um'], '{:.3f}')} | "
+                     f"{_f(v['ratio_pct'])} |")
+        L.append("")
+    if "tracking" in metrics:
+        L += ["## Tracking error (y - y_ref)", "",
+              "| reference | compensator | axis | RMS (µm) | RMS (% of range) | max (µm) | max (% of range) |",
+              "|---|---|---|---:|---:|---:|---:|"]
+        for ref, comps in metrics["tracking"].items():
+            for comp, axes in comps.items():
+                for ax, v in axes.items():
+                    L.append(f"| {ref} | {comp} | {ax} | {v['rms_um']:.4f} | {_f(v['rms_pct'], '{:.3f}')} | "
+                             f"{v['max_um']:.4f} | {_f(v['max_pct'], '{:.3f}')} |")
+        L.append("")
+    if "loop_closure" in metrics:
+        L += ["## Closing the algebraic loop U -> H(U) -> U", "",
+              "Model tracking error (plant = model, no noise) of the two ways to close the loop:", "",
+              "| reference | exact: RMS / max (µm) | previous-step state: RMS / max (µm) |", "|---|---:|---:|"]
+        for ref, v in metrics["loop_closure"].items():
+            L.append(f"| {ref} | {v['exact_model_rms_um']:.2e} / {v['exact_model_max_um']:.2e} | "
+                     f"{v['previous_model_rms_um']:.2e} / {v['previous_model_max_um']:.2e} |")
+        L.append("")
+    sat = {k: v for k, v in metrics.get("saturated_samples", {}).items() if v}
+    L += ["## Amplifier saturation", "", (", ".join(f"{k}: {v} samples" for k, v in sat.items())
+                                          if sat else "No command reached the amplifier limits."), ""]
+    return "\n".join(L)
+
+
+def gap_markdown(g: Gap) -> str:
+    """A diagnosis for a person: the verdict, the candidates, the held-out gap, where the residual lies.
+
+    Parameters
+    ----------
+    g : Gap
+        The diagnosis of :func:`mbwpipe.diagnose.diagnose`.
+
+    Returns
+    -------
+    str
+        Markdown text.
+    """
+    report = gap_document(g)
+    v = report["verdict"]
+    h = report["heldout"]
+    L = ["# mbwpipe diagnosis: the sim-to-real gap", "",
+         f"**Verdict: `{v['effect']}`**" + (f" on {', '.join(v['axes'])}" if v["axes"] else "")
+         + (f" (with {', '.join(v['effects'][1:])})" if len(v["effects"]) > 1 else ""), "",
+         f"Classical model, leave-one-record-out: residual power {v['classical_cv_power_over_noise']:.2f} x the "
+         f"noise floor; remaining excess after the chosen effects {v['remaining_excess_power_over_noise']:.2f}.", ""]
+    if v.get("structured_remainder"):
+        L += ["A structured residual remains beyond the chosen effects.", ""]
+    L += ["## Which: candidate effects", "", "| candidate | status | explained fraction of the excess |",
+          "|---|---|---:|"]
+    for c, info in report["candidates"].items():
+        frac = info.get("explained_fraction")
+        L.append(f"| {c} | {info['status']} | {'' if frac is None else f'{frac:.2f}'} |")
+    L += ["", "## How far: held-out gap", "", h["note"] + ".", ""]
+    if "split" in h:
+        L += [h["split"] + ".", ""]
+    L += ["| axis | RMS before (µm) | RMS after (µm) | before (% of range) | after (% of range) | shrinkage |",
+          "|---|---:|---:|---:|---:|---:|"]
+    for ax in report["outputs"]:
+        L.append(f"| {ax} | {h['rms_before_um'][ax]:.4f} | {h['rms_after_um'][ax]:.4f} | "
+                 f"{h['rms_before_pct'][ax]:.3f} | {h['rms_after_pct'][ax]:.3f} | {100 * h['shrinkage'][ax]:.0f} % |")
+    o = h["overall"]
+    L.append(f"| all | {o['rms_before_um']:.4f} | {o['rms_after_um']:.4f} | | | {100 * o['shrinkage']:.0f} % |")
+    L += ["", f"Held out: {', '.join(h['records'])}.", "", "## Where: residual of the classical model", "",
+          "RMS per transfer and segment class, in µm (and in noise floors).", ""]
+    for key, cells in report["where"]["segments"].items():
+        row = ", ".join(f"{cls} {c['rms_um']:.3f} ({c['rms_over_noise']:.1f})" for cls, c in cells.items())
+        L.append(f"- **{key}**: {row}")
+    nf = report["where"]["noise_floor_um"]
+    L += ["", "Noise floor: " + ", ".join(f"{k} {1000 * x:.1f} nm" for k, x in nf.items()) + ".", ""]
+    if report["augmented"]["effects"]:
+        L += ["## Augmented model", "", "```json"]
+        L += [json.dumps(report["augmented"]["effects"], indent=1), "```", ""]
+    return "\n".join(L)
+
+
+def blind_markdown(b: BlindResult) -> str:
+    """A blind check for a person: accuracy, false alarms, shrinkage, confusion matrix, smallest effects.
+
+    Parameters
+    ----------
+    b : BlindResult
+        The result of :func:`mbwpipe.blind.blind`.
+
+    Returns
+    -------
+    str
+        Markdown text.
+    """
+    result = blind_document(b)
+    s = result["score"]
+    L = ["# mbwpipe blind check of the diagnosis", "",
+         f"{s['trials']} scenarios (seeds {result['seeds'][0]}-{result['seeds'][1]}), suite `{result['suite']}`.", "",
+         f"- verdicts right: {100 * s['accuracy']:.0f} %",
+         "- false alarms on `none`: " + ("no none trial" if s["false_alarms_on_none"] is None else
+                                          f"{100 * s['false_alarms_on_none']:.0f} % of {s['n_none']}")]
+    hs = s["heldout_shrinkage"]
+    if hs["median"] is not None:
+        L.append(f"- held-out shrinkage when the effect is real: median {100 * hs['median']:.0f} %, quartiles "
+                 f"{100 * hs['quartiles'][0]:.0f}-{100 * hs['quartiles'][1]:.0f} %")
+    L += ["", "## Confusion matrix (rows: truth, columns: verdict)", ""]
+    cols = list(next(iter(s["confusion"].values())).keys())
+    L.append("| truth | " + " | ".join(cols) + " |")
+    L.append("|---|" + "---:|" * len(cols))
+    for t, row in s["confusion"].items():
+        L.append(f"| {t} | " + " | ".join(str(row[c]) for c in cols) + " |")
+    L += ["", "## Smallest effect detected", ""]
+    for eff, v in s["smallest_detected"].items():
+        L.append(f"- {eff}: {v['key']} = {v['value']:.4g} (seed {v['seed']})")
+    return "\n".join(L) + "\n"
