@@ -1,0 +1,208 @@
+"""Characterisation protocols (mbwpipe.protocols): waveforms, suites, determinism and voltage limits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mbwpipe.errors import InputError
+from mbwpipe.protocols import (
+    MULTI_FREQUENCIES_HZ,
+    MULTISINE_RAMP_S,
+    MULTISINE_TONES,
+    SUITE_VERSION,
+    SUITES,
+    Drive,
+    ExperimentSpec,
+    get_suite,
+    multisine,
+    plateau_duration,
+    plateaus,
+    sine,
+    triangle,
+    unipolar_sine,
+    unipolar_triangle,
+)
+
+RIG_RATE_HZ = 1000.0  # the suites' experiments sampled at 1 kHz where they leave the rate to the rig: fast enough
+XYZ = ("x", "y", "z")
+
+
+def test_triangle_known_values():
+    # period 2.5 s: 0 V, up to +A at T/4, 0 at T/2, -A at 3T/4, 0 at T; linear in between
+    t = np.array([0.0, 0.3125, 0.625, 1.25, 1.875, 2.5, 2.5 + 0.625])
+    np.testing.assert_allclose(triangle(t, amplitude=200.0, frequency_hz=0.4),
+                               [0.0, 100.0, 200.0, 0.0, -200.0, 0.0, 200.0], rtol=0, atol=1e-12)
+    dense = triangle(np.linspace(0, 2.5, 10001), amplitude=200.0, frequency_hz=0.4)
+    assert np.abs(dense).max() == pytest.approx(200.0) and np.ptp(np.abs(np.diff(dense))) < 1e-9  # one slope
+
+
+def test_sine_known_values():
+    t = np.array([0.0, 0.625, 1.25, 1.875])
+    np.testing.assert_allclose(sine(t, amplitude=150.0, frequency_hz=0.4), [0.0, 150.0, 0.0, -150.0], atol=1e-12)
+
+
+@pytest.mark.parametrize("wave", [unipolar_triangle, unipolar_sine])
+def test_unipolar_waveforms_stay_between_zero_and_the_amplitude(wave):
+    t = np.linspace(0.0, 7.5, 30001)  # 3 periods at 0.4 Hz
+    u = wave(t, amplitude=200.0, frequency_hz=0.4)
+    assert u[0] == pytest.approx(0.0, abs=1e-12) and u[1] > 0  # starts at 0 V going up
+    assert u.min() >= -1e-12 and u.max() == pytest.approx(200.0)
+    np.testing.assert_allclose(wave(np.array([1.25, 2.5]), amplitude=200.0, frequency_hz=0.4), [200.0, 0.0],
+                               atol=1e-12)  # top at half a period, back at 0 V after one
+
+
+def test_multisine_is_deterministic_in_its_seed():
+    t = np.arange(0.0, 10.5, 1e-3)
+    a = multisine(t, amplitude=200.0, frequency_hz=0.1, phase_seed=7)
+    np.testing.assert_array_equal(a, multisine(t, amplitude=200.0, frequency_hz=0.1, phase_seed=7))
+    b = multisine(t, amplitude=200.0, frequency_hz=0.1, phase_seed=8)
+    assert np.abs(a - b).max() > 10.0
+
+
+def test_multisine_peak_ramp_and_tones():
+    f, amp = 0.1, 200.0
+    rate = 1000.0
+    t = np.arange(int((MULTISINE_RAMP_S + 1 / f) * rate)) / rate  # the ramp and one base period
+    u = multisine(t, amplitude=amp, frequency_hz=f, phase_seed=3)
+    body = u[t >= MULTISINE_RAMP_S]
+    assert np.abs(body).max() == pytest.approx(amp, rel=1e-3)  # peak over a base period: the amplitude
+    assert np.abs(u).max() <= amp * (1 + 1e-3)
+    # the ramp: linear from 0 V to the multisine's first value, reached without a jump
+    ramp = u[t < MULTISINE_RAMP_S]
+    assert u[0] == 0.0
+    np.testing.assert_allclose(np.diff(ramp), np.diff(ramp)[0], rtol=1e-9, atol=1e-12)
+    assert abs(body[0] - ramp[-1]) <= 2 * abs(np.diff(ramp)[0]) + 1e-12
+    # the spectrum of one base period: tones at 1..MULTISINE_TONES x f only
+    spectrum = np.abs(np.fft.rfft(body[: int(rate / f)]))
+    tones = np.arange(1, MULTISINE_TONES + 1)
+    assert spectrum[tones].min() > 1e3 * np.delete(spectrum, tones).max()
+
+
+def test_plateaus_hold_and_ramp():
+    levels, hold, ramp = (0.0, 150.0, -150.0, 0.0), 2.0, 100.0
+    total = plateau_duration(levels, hold, ramp)
+    assert total == pytest.approx(4 * 2.0 + (150 + 300 + 150) / 100.0)
+    t = np.linspace(0.0, total, 14001)
+    u = plateaus(t, levels_v=levels, hold_s=hold, ramp_v_per_s=ramp)
+    assert u[0] == 0.0 and u[-1] == 0.0
+    assert np.abs(np.diff(u) / np.diff(t)).max() == pytest.approx(ramp, rel=1e-6)  # ramps at ramp_v_per_s
+    # each level held for hold_s: 150 V from 3.5 s (2 s at 0 V, 1.5 s ramp) to 5.5 s
+    inside = (t >= 3.5 + 1e-6) & (t <= 5.5 - 1e-6)
+    np.testing.assert_allclose(u[inside], 150.0)
+
+
+def test_drive_dispatch_and_unknown_shape():
+    t = np.linspace(0, 1, 11)
+    np.testing.assert_array_equal(Drive(0, "sine", 5.0, 2.0)(t), sine(t, amplitude=5.0, frequency_hz=2.0))
+    d = Drive(0, "plateaus", 10.0, hold_s=0.1, ramp_v_per_s=100.0)
+    assert d.levels_v == (0.0, 10.0, -10.0, 0.0)
+    with pytest.raises(InputError, match="unknown waveform shape"):
+        Drive(0, "square", 1.0, 1.0)(t)
+
+
+def test_experiment_command_shapes_and_times():
+    spec = ExperimentSpec("e", "major", 2.5, (Drive(1, "triangle", 100.0, 0.4),))
+    t, U = spec.command(3, 1e4)
+    assert t.shape == (25001,) and U.shape == (25001, 3)
+    np.testing.assert_allclose(t, np.arange(25001) / 1e4)
+    assert np.all(U[:, [0, 2]] == 0.0)  # the inputs not driven stay at 0 V
+    np.testing.assert_array_equal(U[:, 1], triangle(t, amplitude=100.0, frequency_hz=0.4))
+    # an experiment's own sample rate overrides the rig's
+    t2, _ = ExperimentSpec("h", "hold", 1.0, (), sample_rate_hz=1000.0).command(3, 1e4)
+    assert t2.size == 1001 and t2[1] == pytest.approx(1e-3)
+
+
+def test_paper_suite_protocol():
+    suite = get_suite("paper", XYZ)
+    assert [s.name for s in suite] == ["major_x", "major_y", "major_z", "minor_x", "minor_y", "minor_z", "multi_u"]
+    for spec in suite:
+        t, U = spec.command(3, RIG_RATE_HZ)
+        peak = np.abs(U).max(axis=0)
+        if spec.kind == "multi":
+            assert spec.duration_s == 10.0
+            np.testing.assert_allclose(peak, 150.0, rtol=1e-3)  # 0.75 x 200 V on every input
+            freqs = [d.frequency_hz for d in spec.drives]
+            assert freqs == list(MULTI_FREQUENCIES_HZ[:3])
+        else:
+            j = XYZ.index(spec.name.split("_")[1])
+            assert spec.duration_s == pytest.approx(7.5)  # 3 periods at 0.4 Hz
+            assert np.count_nonzero(peak) == 1 and peak[j] == pytest.approx(200.0 if spec.kind == "major" else 100.0)
+    assert [s.name for s in get_suite("paper", ("x",))] == ["major_x", "minor_x"]  # one input: no multi_u
+
+
+def test_standard_suite_adds_holds_and_fast_triangles():
+    suite = get_suite("standard", ("x", "y"), amplitude_v=100.0)
+    names = [s.name for s in suite]
+    assert names == ["major_x", "major_y", "minor_x", "minor_y", "hold_x", "hold_y", "fast10_x", "fast10_y",
+                     "fast40_x", "fast40_y", "multi_u"]
+    hold = suite[names.index("hold_y")]
+    assert hold.sample_rate_hz == 1000.0
+    t, U = hold.command(2, 1e4)
+    assert np.all(U[:, 0] == 0.0) and np.abs(U[:, 1]).max() == pytest.approx(75.0)
+    assert t[-1] == pytest.approx(4 * 20.0 + 300.0 / 400.0)
+    fast = suite[names.index("fast40_x")]
+    assert fast.drives[0].frequency_hz == 40.0 and fast.duration_s == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("name", sorted(SUITES))
+@pytest.mark.parametrize("amplitude", [200.0, 60.0])
+def test_every_suite_respects_its_amplitude_and_starts_at_zero_going_up(name, amplitude):
+    """Every command within ±amplitude V, at 0 V on the first sample, and first moving up (module docstring)."""
+    for spec in get_suite(name, XYZ, amplitude_v=amplitude):
+        t, U = spec.command(3, RIG_RATE_HZ)
+        assert U.shape == (t.size, 3) and np.all(np.isfinite(U))
+        assert np.abs(U).max() <= amplitude * (1 + 1e-3), spec.name
+        assert np.all(U[0] == 0.0), spec.name
+        for d in spec.drives:  # going up: the first voltage off 0 V is positive (a multisine ramps to its start)
+            u = U[:, d.input_index]
+            first = u[np.flatnonzero(u)[0]]
+            assert first > 0.0 or d.shape == "multisine", (spec.name, d.input_index)
+        if name == "unipolar":
+            assert U.min() >= -1e-12, spec.name
+
+
+def test_multisine_suite_moves_every_input_with_distinct_seeded_phases():
+    suite = get_suite("multisine", XYZ)
+    assert [s.name for s in suite] == ["ms1", "ms2", "ms3"]
+    seeds = [d.phase_seed for s in suite for d in s.drives]
+    assert seeds == [100, 101, 102, 200, 201, 202, 300, 301, 302]
+    t, U = suite[0].command(3, RIG_RATE_HZ)
+    assert t[-1] == pytest.approx(10.0 + MULTISINE_RAMP_S)
+    assert np.all(np.ptp(U, axis=0) > 100.0)  # every input moves
+    assert np.abs(np.corrcoef(U[t > MULTISINE_RAMP_S].T) - np.eye(3)).max() < 0.5  # different waveforms
+    # deterministic: building the suite again gives the same commands
+    np.testing.assert_array_equal(get_suite("multisine", XYZ)[0].command(3, RIG_RATE_HZ)[1], U)
+    assert suite[0].describe(XYZ)["drives"][1]["phase_seed"] == 101
+
+
+def test_unipolar_suite_protocol():
+    suite = get_suite("unipolar", XYZ, amplitude_v=100.0)
+    assert [s.name for s in suite][-1] == "multi_uni"
+    by_name = {s.name: s for s in suite}
+    _, U = by_name["uni_y"].command(3, RIG_RATE_HZ)
+    assert U[:, 1].max() == pytest.approx(100.0) and U[:, 1].min() == pytest.approx(0.0, abs=1e-12)
+    _, U = by_name["uni_minor_z"].command(3, RIG_RATE_HZ)
+    assert U[:, 2].max() == pytest.approx(50.0)
+    _, U = by_name["multi_uni"].command(3, RIG_RATE_HZ)
+    np.testing.assert_allclose(U.max(axis=0), 75.0, rtol=1e-3)
+
+
+def test_describe_records_the_protocol():
+    spec = get_suite("paper", XYZ)[0]
+    d = spec.describe(XYZ)
+    assert d["suite_version"] == SUITE_VERSION and d["duration_s"] == pytest.approx(7.5)
+    assert d["drives"] == [{"input": "x", "shape": "triangle", "amplitude_v": 200.0, "frequency_hz": 0.4,
+                            "hold_s": 0.0, "ramp_v_per_s": 0.0}]
+
+
+def test_get_suite_rejects_bad_requests():
+    with pytest.raises(InputError, match="unknown suite 'nope'"):
+        get_suite("nope", XYZ)
+    for amp in (0.0, -5.0, float("nan"), float("inf")):
+        with pytest.raises(InputError, match="positive voltage"):
+            get_suite("paper", XYZ, amplitude_v=amp)
+    too_many = tuple(f"u{j}" for j in range(len(MULTI_FREQUENCIES_HZ) + 1))
+    for name in ("paper", "unipolar"):
+        with pytest.raises(InputError, match="supports up to"):
+            get_suite(name, too_many)
