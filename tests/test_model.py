@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import example, given, settings
@@ -74,22 +76,38 @@ def test_rate_independence_two_speeds(ideal_rig):
     np.testing.assert_allclose(Ys[::10], Yf, atol=1e-10)
 
 
-@settings(max_examples=60, deadline=None, derandomize=True)
-@example(vertices=[0.5, -2.0], slow=2, fast=1)  # two states crossing zero in one step (a fixed bug)
+MOVING = {"first": (1.0, 0.0), "second": (0.0, 1.0), "both": (1.0, -0.5)}  # input j's path: weight_j x u
+
+
+@settings(max_examples=90, deadline=None, derandomize=True)
+@example(vertices=[0.5, -2.0], slow=2, fast=1, moving="both")  # two states crossing zero in one step (a fixed bug)
+# one input alone moving: the fine path takes the single-input closed form (steps of 3-4 V, |M_jj| << PHI_SERIES_MAX),
+# the coarse one's 60-70 V steps partly the generic step: the two must agree
+@example(vertices=[200.0, -150.0, 80.0], slow=20, fast=3, moving="first")
+@example(vertices=[200.0, -150.0, 80.0], slow=20, fast=3, moving="second")
 @given(
     vertices=st.lists(st.floats(-220, 220), min_size=2, max_size=8),
     slow=st.integers(2, 40),
     fast=st.integers(1, 3),
+    moving=st.sampled_from(sorted(MOVING)),
 )
-def test_rate_independence_property(vertices, slow, fast):
-    """Any piecewise-linear path, sampled finely or coarsely through its vertices, gives the same output."""
+def test_rate_independence_property(vertices, slow, fast, moving):
+    """Any piecewise-linear path, sampled finely or coarsely through its vertices, gives the same output.
+
+    ``moving`` draws which inputs move: only the first or only the second (the other held at exactly 0 V, so
+    every step has one input moving and the kernel's single-input closed form runs), or both (the
+    multi-input affine block).
+    """
     p = BoucWenParams(D=[[0.16, 0.01], [-0.02, 0.18]], A=[[0.06, 0.004], [-0.01, 0.07]],
                       B=[[0.007, 0.0003], [-0.0002, 0.005]], Gamma=[[0.0015, -0.0001], [0.0001, -0.0004]])
     v = np.array([0.0, *vertices])
+    weights = np.array(MOVING[moving])
+
     def path(m):
         seg = [np.linspace(a, b, m + 1)[:-1] for a, b in zip(v[:-1], v[1:])]
         u = np.concatenate(seg + [v[-1:]])
-        return np.column_stack([u, -0.5 * u])
+        return u[:, None] * weights[None, :]
+
     Y1 = simulate(p, path(slow * fast))
     Y2 = simulate(p, path(fast))
     np.testing.assert_allclose(Y1[::slow], Y2, atol=1e-9)
@@ -145,7 +163,7 @@ def test_params_are_immutable_and_validated():
     p = siso()
     with pytest.raises(ValueError):
         p.D[0, 0] = 1.0
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         p.D = np.zeros((1, 1))  # type: ignore[misc]
     with pytest.raises(InputError, match="shape"):
         BoucWenParams(D=[[1.0, 2.0]], A=[[1.0]], B=[[1.0]], Gamma=[[1.0]])
