@@ -23,7 +23,8 @@ def run(*args):
 
 def assert_clean_error(res, *fragments):
     assert res.exit_code != 0
-    assert "Traceback" not in res.output and res.exception is None or isinstance(res.exception, SystemExit)
+    assert "Traceback" not in res.output, res.output  # both checked, whatever the exception
+    assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     errors = [ln for ln in lines if ln.startswith("mbwpipe ")]
     assert len(errors) == 1 and lines[-1] == errors[0], res.stderr  # progress lines may come before
