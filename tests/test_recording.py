@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import struct
 
 import numpy as np
 import pytest
@@ -60,17 +59,36 @@ def test_blocks_and_schema_decode_with_plain_mcap_tools(tmp_path):
         assert sum(counts.values()) == 2 * 2 * 3  # 2 experiments x (u, y) x 3 blocks of 10,000
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         assert meta["mbwpipe.recording"]["version"] == "1"
-        for _, channel, msg in reader.iter_messages(topics=["/e0/y"]):
+        for channel in summary.channels.values():
             assert channel.message_encoding == "cdr"
-            assert json.loads(channel.metadata["columns"]) == ["p", "q", "r"] and channel.metadata["unit"] == "µm"
-            data = msg.data
-            assert data[:4] == b"\x00\x01\x00\x00"
-            first, ncol, nt = struct.unpack_from("<III", data, 4)
-            t = np.frombuffer(data, "<f8", nt, 4 + 16)
-            (nv,) = struct.unpack_from("<I", data, 4 + 16 + 8 * nt)
-            v = np.frombuffer(data, "<f8", nv, 4 + 24 + 8 * nt).reshape(nt, ncol)
-            np.testing.assert_array_equal(t, rec.experiments[0].t[first:first + nt])
-            np.testing.assert_array_equal(v, rec.experiments[0].Y[first:first + nt])
+        y = next(c for c in summary.channels.values() if c.topic == "/e0/y")
+        assert json.loads(y.metadata["columns"]) == ["p", "q", "r"] and y.metadata["unit"] == "µm"
+
+
+def test_blocks_decode_with_a_third_party_ros2_decoder(tmp_path):
+    """Every block decodes with mcap-ros2-support's CDR decoder, from the schema text alone, to the recording's arrays."""
+    from mcap_ros2.decoder import DecoderFactory  # a test dependency (pyproject: test extras)
+
+    rec = small_recording(N=25_000)
+    path = tmp_path / "r.mcap"
+    write_recording(path, rec)
+    rows: dict[str, int] = {}
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for schema, channel, _msg, block in reader.iter_decoded_messages():
+            assert schema.name == fmt.SCHEMA_NAME
+            name, signal = channel.topic.strip("/").split("/")
+            e = rec.experiment(name)
+            arr = {"u": e.U, "y": e.Y}[signal]
+            first, n = block.first_sample, len(block.t)
+            assert first == rows.get(channel.topic, 0), "blocks out of order or missing"
+            assert block.n_columns == arr.shape[1] == len(json.loads(channel.metadata["columns"]))
+            assert len(block.values) == n * block.n_columns
+            np.testing.assert_array_equal(np.asarray(block.t), e.t[first:first + n])
+            np.testing.assert_array_equal(np.asarray(block.values).reshape(n, block.n_columns),
+                                          arr[first:first + n])
+            rows[channel.topic] = first + n
+    assert rows == {f"/{e.name}/{s}": e.n_samples for e in rec.experiments for s in ("u", "y")}
 
 
 def test_newer_version_is_rejected(tmp_path, monkeypatch):
