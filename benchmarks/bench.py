@@ -22,7 +22,13 @@ the measured value, the baseline and their ratio.  Targets (issue 2):
   input at once, dense turning points) in <= 30 s (baseline: one simulation
   of it); and the two solvers, the own Levenberg-Marquardt against
   ``scipy.optimize.least_squares`` (trf, bounds, ``x_scale='jac'``), on the
-  same problems: time and the RMS error reached.
+  same problems: time and the RMS error reached;
+- the generated, per-shape path kernel against a plain generic numba loop
+  doing the same per-sample step (3x3, 1 M samples, every input moving):
+  ``mbwpipe._kernels`` says such a loop "runs about four times slower".
+
+``python benchmarks/bench.py [ENTRY ...]`` runs only the entries named
+(``--list`` lists them); no argument runs them all.
 """
 
 from __future__ import annotations
@@ -34,10 +40,12 @@ import tempfile
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 from scipy.integrate import solve_ivp
 
 from mbwpipe import simulate
+from mbwpipe._kernels import EPS_SUBSTEP, general_step
 from mbwpipe.characterize import characterize
 from mbwpipe.formats.recording import Experiment, Recording, read_recording, write_recording
 from mbwpipe.formats.rig import load_rig
@@ -252,18 +260,153 @@ def bench_solvers() -> None:
              "lm kept where it wins (time, same RMS)")
 
 
-def main() -> None:
+@numba.njit(nogil=True, error_model="numpy", fastmath={"contract"})
+def _generic_path(D, A, B, G, U, h0, limits, inv_fact, Y):  # pragma: no cover - compiled
+    """The model (Eq. 4) along ``U`` (N, k) V from ``h0`` (n,) µm into ``Y`` (N, n) µm, as a plain generic loop.
+
+    The same per-sample step as the generated kernel's multi-input fast path
+    (``mbwpipe._kernels._block``): one exact affine block ``h + phi(-M) (a - M h)``
+    per sample, its Taylor order set by the bound ``eps`` on the row-sum norm of
+    M (``limits``: the kernels' ``_LIMITS``), the rare steps (sub-steps
+    needed, a fed-back state changing sign) handed to ``general_step``; but
+    with loops over n and k and the matrices in arrays, not unrolled scalars.
+    """
+    N, k = U.shape
+    n = D.shape[0]
+    m = min(n, k)
+    h = h0.copy()
+    sg = np.empty(m)
+    for j in range(m):
+        sg[j] = 1.0 if h[j] >= 0.0 else -1.0
+    du = np.empty(k)
+    a = np.empty(n)
+    r = np.empty(n)
+    y = np.empty(n)
+    w = np.empty(n)
+    c = np.empty(n)
+    M = np.empty((n, m))
+    L = np.empty((n, m))
+    for i in range(n):
+        for j in range(m):
+            L[i, j] = abs(B[i, j]) + abs(G[i, j])
+    work = np.empty((7, max(n, k)))
+    Mw = np.empty((n, m))
+    for q in range(N):
+        if q > 0:
+            s1 = 0.0
+            for j in range(k):
+                du[j] = U[q, j] - U[q - 1, j]
+                s1 += abs(du[j])
+            if s1 > 0.0 and s1 < 1e300:
+                eps = 0.0
+                for i in range(n):
+                    acc = 0.0
+                    for j in range(m):
+                        acc += L[i, j] * abs(du[j])
+                    eps = max(eps, acc)
+                for i in range(n):
+                    acc = 0.0
+                    for j in range(k):
+                        acc += A[i, j] * du[j]
+                    a[i] = acc
+                for i in range(n):
+                    acc = a[i]
+                    for j in range(m):
+                        M[i, j] = B[i, j] * abs(du[j]) + G[i, j] * (sg[j] * du[j])
+                        acc -= M[i, j] * h[j]
+                    r[i] = acc
+                p = limits.shape[0] + 1
+                for o in range(limits.shape[0], 0, -1):
+                    if eps <= limits[o - 1]:
+                        p = o
+                if p == 1:
+                    for i in range(n):
+                        c[i] = h[i] + r[i]
+                else:
+                    for i in range(n):
+                        y[i] = r[i] * inv_fact[p]
+                    for order in range(p - 2, 0, -1):
+                        for i in range(n):
+                            acc = r[i] * inv_fact[order + 1]
+                            for j in range(m):
+                                acc -= M[i, j] * y[j]
+                            w[i] = acc
+                        for i in range(n):
+                            y[i] = w[i]
+                    for i in range(n):
+                        acc = h[i] + r[i]
+                        for j in range(m):
+                            acc -= M[i, j] * y[j]
+                        c[i] = acc
+                rare = eps > EPS_SUBSTEP
+                for j in range(m):
+                    if sg[j] * c[j] < 0.0:
+                        rare = True
+                if rare:
+                    general_step(h, sg, du, A, B, G, work, Mw)
+                else:
+                    for i in range(n):
+                        h[i] = c[i]
+        for i in range(n):
+            acc = 0.0
+            for j in range(k):
+                acc += D[i, j] * U[q, j]
+            Y[q, i] = acc - h[i]
+
+
+def bench_generic_loop() -> None:
+    """The generated 3x3 kernel against a plain generic numba loop of the same step, on the same 1 M samples."""
+    from math import factorial
+
+    from mbwpipe._kernels import _LIMITS, path_kernel
+
+    p = load_rig("pt230_94_ideal").params
+    N = 1_000_000
+    t = np.arange(N) / 1e4
+    U = np.column_stack([150 * np.sin(2 * np.pi * f * t) for f in (0.4, 0.3, 0.5)])  # every input moving
+    D, A, B, G = (np.ascontiguousarray(x) for x in (p.D, p.A, p.B, p.Gamma))
+    h0 = np.zeros(3)
+    limits = np.array(_LIMITS)
+    inv_fact = np.array([1.0 / factorial(q) for q in range(len(_LIMITS) + 3)])
+    kernel = path_kernel(3, 3)
+    Y_gen, Y_loop, H = np.empty((N, 3)), np.empty((N, 3)), np.empty((1, 3))
+    kernel(D, A, B, G, U[:100], h0, H, Y_gen[:100])  # compile (or load) both before timing
+    _generic_path(D, A, B, G, U[:100], h0, limits, inv_fact, Y_loop[:100])
+    t_gen = best_of(lambda: kernel(D, A, B, G, U, h0, H, Y_gen), 7)
+    t_loop = best_of(lambda: _generic_path(D, A, B, G, U, h0, limits, inv_fact, Y_loop), 7)
+    diff = float(np.abs(Y_gen - Y_loop).max())
+    if not diff <= 1e-9:
+        raise AssertionError(f"the generic loop and the generated kernel differ by {diff:.3g} µm")
+    line("generated kernel vs generic loop", f"{N / t_gen / 1e6:.1f} M/s", f"{N / t_loop / 1e6:.1f} M/s",
+         t_loop / t_gen, f"about 4x (_kernels docstring); same output to {diff:.1g} µm")
+
+
+ENTRIES = {
+    "simulate": lambda tmp: bench_simulate(),
+    "generic_loop": lambda tmp: bench_generic_loop(),
+    "compensator": lambda tmp: bench_compensator(),
+    "suite": lambda tmp: bench_suite(),
+    "read": bench_read,
+    "identify": bench_identify,
+    "identify_inprocess": lambda tmp: bench_identify_inprocess(),
+    "identify_large": lambda tmp: bench_identify_large(),
+    "solvers": lambda tmp: bench_solvers(),
+    "diagnose": lambda tmp: bench_diagnose(),
+}
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the entries named in ``argv`` (all by default); ``--list`` prints their names."""
+    names = sys.argv[1:] if argv is None else argv
+    if names == ["--list"]:
+        print("\n".join(ENTRIES))
+        return
+    unknown = [x for x in names if x not in ENTRIES]
+    if unknown:
+        raise SystemExit(f"unknown bench entries {unknown} (known: {', '.join(ENTRIES)})")
     with tempfile.TemporaryDirectory() as d:
-        tmp = Path(d)
-        bench_simulate()
-        bench_compensator()
-        bench_suite()
-        bench_read(tmp)
-        bench_identify(tmp)
-        bench_identify_inprocess()
-        bench_identify_large()
-        bench_solvers()
-        bench_diagnose()
+        for name in names or ENTRIES:
+            ENTRIES[name](Path(d))
 
 
 if __name__ == "__main__":
