@@ -11,6 +11,16 @@ def column_ranges(A: ArrayLike) -> NDArray[np.float64]:
 
     Column by column: numpy's axis-0 reductions of a C-ordered (N, 3) array
     run about ten times slower than three 1-D ones.
+
+    Parameters
+    ----------
+    A : array_like, shape (N, c) or (N,)
+        Samples, time on axis 0; a 1-D array is one column.
+
+    Returns
+    -------
+    ndarray, shape (c,)
+        ``max - min`` of each column, in the unit of ``A``.
     """
     arr = np.asarray(A, dtype=np.float64)
     if arr.ndim == 1:

@@ -11,7 +11,22 @@ FloatArray = NDArray[np.float64]
 
 @njit(cache=True, nogil=True)
 def first_order(x: FloatArray, t: FloatArray, tau: float) -> FloatArray:
-    """Low-pass ``tau y' + y = x`` on samples at times ``t`` (s), exact for x held over each interval; y(0) = 0."""
+    """Low-pass ``tau y' + y = x`` on samples at times ``t``, exact for x held over each interval; y(0) = 0.
+
+    Parameters
+    ----------
+    x : ndarray, shape (N,)
+        Input samples (float64, any unit).
+    t : ndarray, shape (N,)
+        Sample times, s (increasing; need not be uniform).
+    tau : float
+        Time constant, s; ``tau <= 0`` passes ``x`` through.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        The filtered signal, in the unit of ``x``.
+    """
     y = np.empty_like(x)
     acc = 0.0
     prev_t = t[0]
@@ -28,7 +43,23 @@ def first_order(x: FloatArray, t: FloatArray, tau: float) -> FloatArray:
 def second_order(x: FloatArray, dt: float, f0_hz: float, zeta: float) -> FloatArray:
     """A unit-DC-gain mode ``y'' + 2 zeta w y' + w^2 y = w^2 x`` (w = 2 pi f0), exact for x held per sample.
 
-    Uniform sampling ``dt`` s; starts at rest at y = x[0].
+    Starts at rest at y = x[0].
+
+    Parameters
+    ----------
+    x : ndarray, shape (N,)
+        Input samples (float64, any unit), uniformly sampled.
+    dt : float
+        Sample interval, s.
+    f0_hz : float
+        Natural frequency of the mode, Hz.
+    zeta : float
+        Damping ratio; the closed form assumes an underdamped mode, 0 < zeta < 1.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        The mode's response, in the unit of ``x``.
     """
     w = 2.0 * np.pi * f0_hz
     # state-transition of [y, y'] over dt for the homogeneous part, closed form (underdamped)
@@ -54,7 +85,21 @@ def second_order(x: FloatArray, dt: float, f0_hz: float, zeta: float) -> FloatAr
 
 @njit(cache=True, nogil=True)
 def play(x: FloatArray, half_width: float) -> FloatArray:
-    """The play (backlash) operator of half width ``half_width``, starting centred on x[0]."""
+    """The play (backlash) operator of half width ``half_width``, starting centred on x[0].
+
+    Parameters
+    ----------
+    x : ndarray, shape (N,)
+        Input samples (float64, any unit).
+    half_width : float
+        Half width of the play, in the unit of ``x``.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        The operator's output: it follows ``x`` only once ``x`` moves more than
+        ``half_width`` away from it.
+    """
     y = np.empty_like(x)
     p = x[0]
     for q in range(x.shape[0]):

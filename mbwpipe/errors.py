@@ -6,7 +6,14 @@ a non-zero exit; anything else is a bug and keeps its traceback.
 
 
 class MbwpipeError(Exception):
-    """Base of all expected failures (bad files, bad options, no convergence)."""
+    """Base of all expected failures (bad files, bad options, no convergence).
+
+    Attributes
+    ----------
+    exit_code : int
+        Exit status of the command line for this error (1 here; each
+        subclass has its own).
+    """
 
     exit_code = 1
 

@@ -46,9 +46,19 @@ class BoucWenParams:
         Piezoelectric gains and hysteresis input gains, µm/V.
     B, Gamma : array_like, shape (n, k)
         Hysteresis shape parameters, 1/V.
-    inputs, outputs : tuple of str
-        Names of the k inputs and n outputs (e.g. ``("x", "y", "z")``).
+    inputs, outputs : tuple of str, optional
+        Names of the k inputs and n outputs (e.g. ``("x", "y", "z")``);
+        default ``u1..uk`` and ``y1..yn``.
 
+    Raises
+    ------
+    InputError
+        A matrix that is not 2-D or has non-finite entries, matrices of
+        different shapes, more than ``MAX_DIM`` (12) inputs or outputs, or
+        names that are not k (n) distinct strings.
+
+    Notes
+    -----
     The arrays are stored read-only; use :meth:`replace` to derive a copy.
     Columns j >= n of B and Gamma (over-actuated systems) multiply the
     zero-padded part of ``h^`` and therefore have no effect.
@@ -82,15 +92,37 @@ class BoucWenParams:
 
     @classmethod
     def from_mapping(cls, m: Any, *, inputs: Any, outputs: Any) -> BoucWenParams:
-        """From a mapping with keys ``D``, ``A``, ``B``, ``Gamma`` (n x k nested lists); KeyError if one lacks."""
+        """Parameters from a mapping with keys ``D``, ``A``, ``B``, ``Gamma`` (a parsed file).
+
+        Parameters
+        ----------
+        m : mapping
+            ``D``, ``A`` (µm/V), ``B``, ``Gamma`` (1/V) as n x k nested lists
+            or arrays; other keys are ignored.
+        inputs, outputs : sequence of str
+            Names of the k inputs and n outputs.
+
+        Returns
+        -------
+        BoucWenParams
+
+        Raises
+        ------
+        KeyError
+            One of the four matrices is missing.
+        InputError
+            As for :class:`BoucWenParams`.
+        """
         return cls(D=m["D"], A=m["A"], B=m["B"], Gamma=m["Gamma"], inputs=tuple(inputs), outputs=tuple(outputs))
 
     @property
     def n_outputs(self) -> int:
+        """Number of outputs n."""
         return int(self.D.shape[0])
 
     @property
     def n_inputs(self) -> int:
+        """Number of inputs k."""
         return int(self.D.shape[1])
 
     @property
@@ -99,10 +131,34 @@ class BoucWenParams:
         return (self.n_outputs, self.n_inputs)
 
     def replace(self, **changes: object) -> BoucWenParams:
-        """A copy with some fields changed (validated again)."""
+        """A copy with some fields changed (validated again).
+
+        Parameters
+        ----------
+        **changes
+            New values of fields (``D``, ``A``, ``B``, ``Gamma``, ``inputs``,
+            ``outputs``), by name.
+
+        Returns
+        -------
+        BoucWenParams
+
+        Raises
+        ------
+        InputError
+            As for :class:`BoucWenParams`.
+        """
         return replace(self, **changes)  # type: ignore[arg-type]
 
     def as_dict(self) -> dict[str, object]:
+        """The model as plain JSON-serialisable data.
+
+        Returns
+        -------
+        dict
+            ``inputs`` and ``outputs`` (lists of names) and ``D``, ``A``,
+            ``B``, ``Gamma`` (n x k nested lists).
+        """
         return {
             "inputs": list(self.inputs),
             "outputs": list(self.outputs),
@@ -145,6 +201,11 @@ def change_units(params: BoucWenParams, *, input_scale: ArrayLike, output_scale:
         and ``Gamma'`` likewise (they multiply dU_j and the state h^_j, whose
         unit is that of output j; the padded columns j >= n stay as they are).
         The new model's output on ``U / c`` is exactly ``Y / s``.
+
+    Raises
+    ------
+    InputError
+        A scale that is not finite and positive.
     """
     n, k = params.shape
     c = np.broadcast_to(np.asarray(input_scale, dtype=np.float64), (k,))
@@ -198,11 +259,31 @@ def _run(params: BoucWenParams, U: FloatArray, h0: FloatArray, H: FloatArray, ou
 
 
 def simulate_state(params: BoucWenParams, U: ArrayLike, *, h0: ArrayLike | None = None) -> FloatArray:
-    """Hysteresis state ``h`` (N, n) in µm along the input path ``U`` (N, k) in V.
+    """Hysteresis state ``h`` (N, n) in µm along the input path ``U`` (N, k) in V (Eq. 4).
 
     The state starts at ``h0`` (default zero: a depoled actuator at the first
     sample) and moves on straight lines between samples; the result depends
     on the path only, not on its timing (see :mod:`mbwpipe._kernels`).
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The model.
+    U : array_like, shape (N, k)
+        Input voltages, V; shape (N,) is accepted when k = 1.
+    h0 : array_like, shape (n,), optional
+        State at the first sample, µm (default zero).
+
+    Returns
+    -------
+    ndarray, shape (N, n)
+        The state after each sample, µm (``H[0] = h0``).
+
+    Raises
+    ------
+    InputError
+        ``U`` or ``h0`` of the wrong shape, no samples, non-finite values, or
+        a step too large to integrate.
     """
     Ua = _as_inputs(params, U)
     H = np.empty((Ua.shape[0], params.n_outputs))
@@ -215,8 +296,28 @@ def simulate(
 ) -> FloatArray:
     """Model output ``Y = D U - h`` (N, n) in µm for inputs ``U`` (N, k) in V (Eq. 4).
 
-    ``out``: an (N, n) float64 array to write the output into (returned),
-    e.g. to reuse one buffer for many paths; by default a new array.
+    Parameters
+    ----------
+    params : BoucWenParams
+        The model.
+    U : array_like, shape (N, k)
+        Input voltages, V; shape (N,) is accepted when k = 1.
+    h0 : array_like, shape (n,), optional
+        State at the first sample, µm (default zero).
+    out : ndarray, shape (N, n), optional
+        A writable C-contiguous float64 array to write the output into, e.g.
+        to reuse one buffer for many paths; by default a new array.
+
+    Returns
+    -------
+    ndarray, shape (N, n)
+        The outputs, µm (``out`` itself when given).
+
+    Raises
+    ------
+    InputError
+        ``U``, ``h0`` or ``out`` of the wrong shape or kind, no samples,
+        non-finite values, or a step too large to integrate.
 
     Examples
     --------
