@@ -151,9 +151,31 @@ def general_step(h, sg, du, A, B, G, work, M):  # pragma: no cover - compiled
     would change sign the sub-step is split at the crossing: a linear guess,
     then Newton on ``h_j(s) = 0`` (``dh/ds = a - M h`` is known exactly in
     the orthant); if another state turns out to cross before it, that one is
-    refined instead.  ``work`` (7, max(n, k)) and ``M`` (n, m) are scratch.
-    Returns False (state set to NaN) for a step beyond ``MAX_SUBSTEPS``
-    sub-steps.
+    refined instead.
+
+    Parameters
+    ----------
+    h : ndarray, shape (n,)
+        State before the step, µm; overwritten with the state after it.
+    sg : ndarray, shape (m,)
+        Orthant signs (+1.0 or -1.0) of the fed-back states ``h_j``, j < m =
+        min(n, k); updated where a state crosses zero.
+    du : ndarray, shape (k,)
+        The input step ``U[q] - U[q-1]``, V.
+    A : ndarray, shape (n, k)
+        Hysteresis input gains, µm/V.
+    B, G : ndarray, shape (n, k)
+        The B and Gamma matrices, 1/V (columns j >= m are not read).
+    work : ndarray, shape (7, max(n, k))
+        Scratch.
+    M : ndarray, shape (n, m)
+        Scratch.
+
+    Returns
+    -------
+    bool
+        False (state set to NaN) for a step beyond ``MAX_SUBSTEPS``
+        sub-steps, else True.
     """
     n = h.shape[0]
     k = du.shape[0]
@@ -242,7 +264,22 @@ def general_step(h, sg, du, A, B, G, work, M):  # pragma: no cover - compiled
 
 @njit(**_NJIT)
 def step_kind(U, q, du):  # pragma: no cover - compiled
-    """Step from sample q - 1 to q into ``du``: 0 non-finite, 1 still, 2 one input moving, 3 several."""
+    """Step from sample q - 1 to q into ``du``: 0 non-finite, 1 still, 2 one input moving, 3 several.
+
+    Parameters
+    ----------
+    U : ndarray, shape (N, k)
+        Input voltages, V.
+    q : int
+        The sample the step goes to, 1 <= q < N.
+    du : ndarray, shape (k,)
+        Written with ``U[q] - U[q-1]``, V (partly, when non-finite).
+
+    Returns
+    -------
+    int
+        The kind of step: 0, 1, 2 or 3 as above.
+    """
     nz = 0
     for j in range(U.shape[1]):
         d = U[q, j] - U[q - 1, j]
@@ -256,7 +293,27 @@ def step_kind(U, q, du):  # pragma: no cover - compiled
 
 @njit(**_NJIT)
 def store_sample(D, U, q, h, H, Y):  # pragma: no cover - compiled
-    """Write sample q: the state ``H[q] = h`` (if H has a row per sample) and ``Y[q] = D U[q] - h``."""
+    """Write sample q: the state ``H[q] = h`` (if H has a row per sample) and ``Y[q] = D U[q] - h``.
+
+    Parameters
+    ----------
+    D : ndarray, shape (n, k)
+        Piezoelectric gains, µm/V.
+    U : ndarray, shape (N, k)
+        Input voltages, V.
+    q : int
+        The sample index.
+    h : ndarray, shape (n,)
+        The state at sample q, µm.
+    H : ndarray, shape (N, n) or (1, n)
+        States, µm: row q written when it has N rows.
+    Y : ndarray, shape (N, n)
+        Outputs, µm: row q written (Eq. 4).
+
+    Returns
+    -------
+    None
+    """
     for i in range(h.shape[0]):
         if H.shape[0] == U.shape[0]:
             H[q, i] = h[i]
@@ -603,6 +660,17 @@ def kernel_source(n: int, k: int) -> str:
     a run without changing kind is one the fast path cannot do (a sign
     change inside a multi-input step, a step needing sub-steps): it goes to
     :func:`general_step`.
+
+    Parameters
+    ----------
+    n, k : int
+        Numbers of outputs and inputs.
+
+    Returns
+    -------
+    str
+        Module source defining ``path(D, A, B, G, U, hinit, H, Y)`` (see
+        :func:`path_kernel`).
     """
     m = min(n, k)
     L = _header(n, k, "path kernel")
@@ -679,6 +747,16 @@ def compensator_source(n: int, k: int) -> str:
     state) and the state advances with it.  Writes U (N, k) V, H (N, n) and
     the model output Y (N, n) µm; stats = [saturated samples, unconverged
     samples, total iterations].
+
+    Parameters
+    ----------
+    n, k : int
+        Numbers of outputs and inputs.
+
+    Returns
+    -------
+    str
+        Module source defining ``comp``.
     """
     m = min(n, k)
     L = _header(n, k, "compensator") + [
@@ -798,10 +876,41 @@ def path_kernel(n: int, k: int):
     step (the state is then left unchanged at that sample), or 2 if a step
     was too large to integrate (more than ``MAX_SUBSTEPS`` sub-steps; the
     state is NaN from there on).
+
+    Parameters
+    ----------
+    n, k : int
+        Numbers of outputs and inputs, 1 to ``MAX_DIM`` each.
+
+    Returns
+    -------
+    numba dispatcher
+        ``path``, compiled once per shape and cached on disk.
+
+    Raises
+    ------
+    ValueError
+        ``n`` or ``k`` outside 1 to ``MAX_DIM``.
     """
     return _kernel("path", n, k).path
 
 
 def compensator_kernel(n: int, k: int):
-    """The compiled compensator ``comp(...)`` for shape (n, k); see :func:`compensator_source`."""
+    """The compiled compensator ``comp(...)`` for shape (n, k); see :func:`compensator_source`.
+
+    Parameters
+    ----------
+    n, k : int
+        Numbers of outputs and inputs, 1 to ``MAX_DIM`` each.
+
+    Returns
+    -------
+    numba dispatcher
+        ``comp``, compiled once per shape and cached on disk.
+
+    Raises
+    ------
+    ValueError
+        ``n`` or ``k`` outside 1 to ``MAX_DIM``.
+    """
     return _kernel("comp", n, k).comp
