@@ -5,7 +5,7 @@ a real tube is neither.  Each effect here is one ``[[effects]]`` table of a
 rig file, acts on the outputs named in ``axes`` (default: all), can be
 switched off with ``enabled = false``, and draws any randomness from the
 generator the rig passes.  Magnitudes take one number or one per axis.
-Defaults and their sources (``../shared/DIAGNOSIS.md``):
+Defaults and their sources:
 
 ``creep``
     A linear creep operator (Croft and Devasia): first-order elements with
@@ -63,13 +63,54 @@ class Effect(Protocol):
     V and returns the voltages the core sees (most effects: ``U`` itself);
     ``apply(t, U, Y, rng)`` takes the core's voltages and displacements (N, n)
     µm and returns new displacements (N, n) µm.
+
+    Attributes
+    ----------
+    name : str
+        The effect's ``type`` in a rig file (a key of :data:`EFFECTS`).
     """
 
     name: str
 
-    def apply_input(self, t: FloatArray, U: FloatArray, rng: np.random.Generator) -> FloatArray: ...
+    def apply_input(self, t: FloatArray, U: FloatArray, rng: np.random.Generator) -> FloatArray:
+        """The voltages the core sees.
 
-    def apply(self, t: FloatArray, U: FloatArray, Y: FloatArray, rng: np.random.Generator) -> FloatArray: ...
+        Parameters
+        ----------
+        t : ndarray, shape (N,)
+            Sample times, s.
+        U : ndarray, shape (N, k)
+            Applied voltages, V.
+        rng : numpy.random.Generator
+            Source of any randomness.
+
+        Returns
+        -------
+        ndarray, shape (N, k)
+            Voltages at the core, V (``U`` itself if the effect does not act on them).
+        """
+        ...
+
+    def apply(self, t: FloatArray, U: FloatArray, Y: FloatArray, rng: np.random.Generator) -> FloatArray:
+        """The displacements with the effect.
+
+        Parameters
+        ----------
+        t : ndarray, shape (N,)
+            Sample times, s.
+        U : ndarray, shape (N, k)
+            Voltages at the core, V.
+        Y : ndarray, shape (N, n)
+            Displacements before the effect, µm (not modified).
+        rng : numpy.random.Generator
+            Source of any randomness.
+
+        Returns
+        -------
+        ndarray, shape (N, n)
+            Displacements after the effect, µm.
+        """
+        ...
 
 
 EffectFactory = Callable[[Mapping[str, Any], RigConfig], Effect]
@@ -110,6 +151,20 @@ def _uniform_dt(t: FloatArray) -> float:
 
 @dataclass(frozen=True)
 class Creep(_OnOutput):
+    """Effect ``creep``: first-order elements driven by the linear part (D U)_i (Croft and Devasia).
+
+    Parameters
+    ----------
+    axes : tuple of int
+        Indices of the outputs it acts on.
+    gain_per_decade : ndarray, shape (len(axes),)
+        Fraction of the driver each element adds once settled.
+    time_constants_s : tuple of float
+        Time constants of the elements, s.
+    D : ndarray, shape (n, k)
+        The rig's piezoelectric gains, µm/V (the driver is (D U)_i).
+    """
+
     name = "creep"
     axes: tuple[int, ...]
     gain_per_decade: FloatArray  # (len(axes),), fraction of the driver per element
@@ -117,6 +172,24 @@ class Creep(_OnOutput):
     D: FloatArray
 
     def apply(self, t: FloatArray, U: FloatArray, Y: FloatArray, rng: np.random.Generator) -> FloatArray:
+        """Add to output i, per time constant tau, ``gain_per_decade`` times (D U)_i low-passed with tau.
+
+        Parameters
+        ----------
+        t : ndarray, shape (N,)
+            Sample times, s.
+        U : ndarray, shape (N, k)
+            Voltages at the core, V.
+        Y : ndarray, shape (N, n)
+            Displacements before the effect, µm (not modified).
+        rng : numpy.random.Generator
+            Not used (the effect is deterministic).
+
+        Returns
+        -------
+        ndarray, shape (N, n)
+            Displacements after the effect, µm.
+        """
         out = Y.copy()
         drive = U @ self.D.T
         for a, i in enumerate(self.axes):
@@ -128,6 +201,22 @@ class Creep(_OnOutput):
 
 @dataclass(frozen=True)
 class Dynamics:
+    """Effect ``dynamics``: a bending mode per output and the amplifiers' bandwidth.
+
+    Parameters
+    ----------
+    axes : tuple of int
+        Indices of the outputs it acts on.
+    mode_hz : ndarray, shape (len(axes),)
+        Frequency of each output's mode, Hz (0: none).
+    damping : ndarray, shape (len(axes),)
+        Damping ratio of each mode.
+    amplifier_hz : float
+        First-order bandwidth of the amplifiers, Hz (<= 0: none).
+    inputs : tuple of int
+        Indices of the inputs whose amplifier is band-limited.
+    """
+
     name = "dynamics"
     axes: tuple[int, ...]
     mode_hz: FloatArray
@@ -136,6 +225,22 @@ class Dynamics:
     inputs: tuple[int, ...]  # inputs whose amplifier is band-limited
 
     def apply_input(self, t: FloatArray, U: FloatArray, rng: np.random.Generator) -> FloatArray:
+        """The voltages low-passed by the amplifiers of :attr:`inputs` (first order, ``amplifier_hz``).
+
+        Parameters
+        ----------
+        t : ndarray, shape (N,)
+            Sample times, s.
+        U : ndarray, shape (N, k)
+            Applied voltages, V.
+        rng : numpy.random.Generator
+            Not used (the effect is deterministic).
+
+        Returns
+        -------
+        ndarray, shape (N, k)
+            Voltages at the core, V.
+        """
         if self.amplifier_hz <= 0:
             return U
         out = U.copy()
@@ -145,6 +250,24 @@ class Dynamics:
         return out
 
     def apply(self, t: FloatArray, U: FloatArray, Y: FloatArray, rng: np.random.Generator) -> FloatArray:
+        """Each output of :attr:`axes` through its unit-DC-gain mode (sample interval: median of ``diff(t)``).
+
+        Parameters
+        ----------
+        t : ndarray, shape (N,)
+            Sample times, s.
+        U : ndarray, shape (N, k)
+            Voltages at the core, V.
+        Y : ndarray, shape (N, n)
+            Displacements before the effect, µm (not modified).
+        rng : numpy.random.Generator
+            Not used (the effect is deterministic).
+
+        Returns
+        -------
+        ndarray, shape (N, n)
+            Displacements after the effect, µm.
+        """
         out = Y.copy()
         dt = _uniform_dt(t)
         for a, i in enumerate(self.axes):
@@ -155,12 +278,42 @@ class Dynamics:
 
 @dataclass(frozen=True)
 class Asymmetry(_OnOutput):
+    """Effect ``asymmetry``: an even part of the response.
+
+    Parameters
+    ----------
+    axes : tuple of int
+        Indices of the outputs it acts on.
+    even_fraction : ndarray, shape (len(axes),)
+        The coefficient c of each output.
+    D : ndarray, shape (n, k)
+        The rig's piezoelectric gains, µm/V.
+    """
+
     name = "asymmetry"
     axes: tuple[int, ...]
     even_fraction: FloatArray
     D: FloatArray
 
     def apply(self, t: FloatArray, U: FloatArray, Y: FloatArray, rng: np.random.Generator) -> FloatArray:
+        """Add ``c s_i ((D U)_i / s_i)^2`` to output i, with s_i = sum_j |D_ij| :data:`REFERENCE_V`.
+
+        Parameters
+        ----------
+        t : ndarray, shape (N,)
+            Sample times, s.
+        U : ndarray, shape (N, k)
+            Voltages at the core, V.
+        Y : ndarray, shape (N, n)
+            Displacements before the effect, µm (not modified).
+        rng : numpy.random.Generator
+            Not used (the effect is deterministic).
+
+        Returns
+        -------
+        ndarray, shape (N, n)
+            Displacements after the effect, µm.
+        """
         out = Y.copy()
         drive = U @ self.D.T
         for a, i in enumerate(self.axes):
@@ -171,6 +324,24 @@ class Asymmetry(_OnOutput):
 
 @dataclass(frozen=True)
 class Drift(_OnOutput):
+    """Effect ``drift``: thermal drift, independent of the input.
+
+    Parameters
+    ----------
+    axes : tuple of int
+        Indices of the outputs it acts on.
+    rate_um_per_s : ndarray, shape (len(axes),)
+        Ramp rate, µm/s.
+    settle_um : ndarray, shape (len(axes),)
+        Amplitude of the exponential settling, µm.
+    settle_s : float
+        Time constant of the settling, s.
+    walk_um_per_sqrt_s : ndarray, shape (len(axes),)
+        Random-walk intensity, µm/√s.
+    signed : bool
+        True: ramp and settling as given; False: their sign is drawn per axis.
+    """
+
     name = "drift"
     axes: tuple[int, ...]
     rate_um_per_s: FloatArray
@@ -180,6 +351,24 @@ class Drift(_OnOutput):
     signed: bool
 
     def apply(self, t: FloatArray, U: FloatArray, Y: FloatArray, rng: np.random.Generator) -> FloatArray:
+        """Add ramp, settling (times a sign) and random walk, from the experiment's first sample.
+
+        Parameters
+        ----------
+        t : ndarray, shape (N,)
+            Sample times, s.
+        U : ndarray, shape (N, k)
+            Voltages at the core, V.
+        Y : ndarray, shape (N, n)
+            Displacements before the effect, µm (not modified).
+        rng : numpy.random.Generator
+            Draws, per axis, the sign (unless ``signed``) and then the walk's steps.
+
+        Returns
+        -------
+        ndarray, shape (N, n)
+            Displacements after the effect, µm.
+        """
         out = Y.copy()
         tt = t - t[0]
         for a, i in enumerate(self.axes):
@@ -192,11 +381,39 @@ class Drift(_OnOutput):
 
 @dataclass(frozen=True)
 class Play(_OnOutput):
+    """Effect ``play``: mechanical play (backlash) on the outputs.
+
+    Parameters
+    ----------
+    axes : tuple of int
+        Indices of the outputs it acts on.
+    half_width_um : ndarray, shape (len(axes),)
+        Half width of the play, µm.
+    """
+
     name = "play"
     axes: tuple[int, ...]
     half_width_um: FloatArray
 
     def apply(self, t: FloatArray, U: FloatArray, Y: FloatArray, rng: np.random.Generator) -> FloatArray:
+        """Each output of :attr:`axes` through the play operator.
+
+        Parameters
+        ----------
+        t : ndarray, shape (N,)
+            Sample times, s.
+        U : ndarray, shape (N, k)
+            Voltages at the core, V.
+        Y : ndarray, shape (N, n)
+            Displacements before the effect, µm (not modified).
+        rng : numpy.random.Generator
+            Not used (the effect is deterministic).
+
+        Returns
+        -------
+        ndarray, shape (N, n)
+            Displacements after the effect, µm.
+        """
         out = Y.copy()
         for a, i in enumerate(self.axes):
             out[:, i] = _filters.play(np.ascontiguousarray(Y[:, i]), float(self.half_width_um[a]))
@@ -204,6 +421,27 @@ class Play(_OnOutput):
 
 
 def make_creep(table: Mapping[str, Any], config: RigConfig) -> Creep:
+    """The creep effect of an ``[[effects]]`` table.
+
+    Parameters
+    ----------
+    table : mapping
+        The ``[[effects]]`` table: ``type``, optional ``axes`` (output names,
+        default all), ``enabled``, ``gain_per_decade`` (default 0.015) and
+        ``time_constants_s`` (s, default 0.1, 1, 10, 100).
+    config : RigConfig
+        The rig (its outputs and D).
+
+    Returns
+    -------
+    Creep
+
+    Raises
+    ------
+    InputError
+        An unknown key or axis, a per-axis value of the wrong length, or a
+        time constant that is not positive.
+    """
     _check_keys(table, {"gain_per_decade", "time_constants_s"})
     axes = _axes(table, config)
     taus = tuple(float(x) for x in table.get("time_constants_s", (0.1, 1.0, 10.0, 100.0)))
@@ -213,6 +451,27 @@ def make_creep(table: Mapping[str, Any], config: RigConfig) -> Creep:
 
 
 def make_dynamics(table: Mapping[str, Any], config: RigConfig) -> Dynamics:
+    """The dynamics effect of an ``[[effects]]`` table; the amplifier of input j drives output j.
+
+    Parameters
+    ----------
+    table : mapping
+        The ``[[effects]]`` table: ``type``, optional ``axes`` (output names,
+        default all), ``enabled``, ``mode_hz`` (Hz, default 1000), ``damping``
+        (default 0.02) and ``amplifier_hz`` (Hz, default 3000).
+    config : RigConfig
+        The rig (its outputs, inputs and sample rate).
+
+    Returns
+    -------
+    Dynamics
+
+    Raises
+    ------
+    InputError
+        An unknown key or axis, a per-axis value of the wrong length, mode_hz
+        < 0 or at or above the Nyquist frequency, or damping outside (0, 1).
+    """
     _check_keys(table, {"mode_hz", "damping", "amplifier_hz"})
     axes = _axes(table, config)
     mode = _per_axis(table, "mode_hz", 1000.0, len(axes))
@@ -229,12 +488,54 @@ def make_dynamics(table: Mapping[str, Any], config: RigConfig) -> Dynamics:
 
 
 def make_asymmetry(table: Mapping[str, Any], config: RigConfig) -> Asymmetry:
+    """The asymmetry effect of an ``[[effects]]`` table.
+
+    Parameters
+    ----------
+    table : mapping
+        The ``[[effects]]`` table: ``type``, optional ``axes`` (output names,
+        default all), ``enabled`` and ``even_fraction`` (default 0.04).
+    config : RigConfig
+        The rig (its outputs and D).
+
+    Returns
+    -------
+    Asymmetry
+
+    Raises
+    ------
+    InputError
+        An unknown key or axis, a per-axis value of the wrong length.
+    """
     _check_keys(table, {"even_fraction"})
     axes = _axes(table, config)
     return Asymmetry(axes, _per_axis(table, "even_fraction", 0.04, len(axes)), config.params.D)
 
 
 def make_drift(table: Mapping[str, Any], config: RigConfig) -> Drift:
+    """The drift effect of an ``[[effects]]`` table.
+
+    Parameters
+    ----------
+    table : mapping
+        The ``[[effects]]`` table: ``type``, optional ``axes`` (output names,
+        default all), ``enabled``, ``rate_um_per_s`` (µm/s, default 0.003),
+        ``settle_um`` (µm, default 0.05), ``settle_s`` (s, default 30),
+        ``walk_um_per_sqrt_s`` (µm/√s, default 0.001) and ``signed``
+        (default false).
+    config : RigConfig
+        The rig (its outputs).
+
+    Returns
+    -------
+    Drift
+
+    Raises
+    ------
+    InputError
+        An unknown key or axis, a per-axis value of the wrong length, or
+        settle_s not positive.
+    """
     _check_keys(table, {"rate_um_per_s", "settle_um", "settle_s", "walk_um_per_sqrt_s", "signed"})
     axes = _axes(table, config)
     settle_s = float(table.get("settle_s", 30.0))
@@ -246,6 +547,25 @@ def make_drift(table: Mapping[str, Any], config: RigConfig) -> Drift:
 
 
 def make_play(table: Mapping[str, Any], config: RigConfig) -> Play:
+    """The play effect of an ``[[effects]]`` table.
+
+    Parameters
+    ----------
+    table : mapping
+        The ``[[effects]]`` table: ``type``, optional ``axes`` (output names,
+        default all), ``enabled`` and ``half_width_um`` (µm, default 0.2).
+    config : RigConfig
+        The rig (its outputs).
+
+    Returns
+    -------
+    Play
+
+    Raises
+    ------
+    InputError
+        An unknown key or axis, a per-axis value of the wrong length.
+    """
     _check_keys(table, {"half_width_um"})
     axes = _axes(table, config)
     return Play(axes, _per_axis(table, "half_width_um", 0.2, len(axes)))
@@ -259,8 +579,28 @@ EFFECTS: dict[str, EffectFactory] = {"creep": make_creep, "dynamics": make_dynam
 
 def build_effects(tables: Sequence[Mapping[str, Any]], config: RigConfig, *,
                   types: Sequence[str] | None = None) -> tuple[Effect, ...]:
-    """The effects of ``[[effects]]`` tables, in order; disabled ones (``enabled = false``) and, with
-    ``types``, the types not listed are left out."""
+    """The effects of ``[[effects]]`` tables, in order.
+
+    Parameters
+    ----------
+    tables : sequence of mapping
+        The tables, each with a ``type`` among :data:`EFFECTS`.
+    config : RigConfig
+        The rig they act on.
+    types : sequence of str, optional
+        Only these types are built; default all.
+
+    Returns
+    -------
+    tuple of Effect
+        One effect per table; disabled ones (``enabled = false``) and, with
+        ``types``, the types not listed are left out.
+
+    Raises
+    ------
+    InputError
+        An unknown type, or a table its factory refuses.
+    """
     out = []
     for table in tables:
         kind = str(table.get("type"))
@@ -277,7 +617,30 @@ def apply_chain(effects: Sequence[Effect], params: BoucWenParams, t: FloatArray,
                 rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
     """Effects on the voltages, the Bouc-Wen core (Eq. 4), effects on the displacements, in order.
 
-    Returns the voltages the core saw (N, k) V and the displacements (N, n) µm.
+    Parameters
+    ----------
+    effects : sequence of Effect
+        The effects, applied in order.
+    params : BoucWenParams
+        The core.
+    t : ndarray, shape (N,)
+        Sample times, s.
+    U : ndarray, shape (N, k)
+        Applied voltages, V.
+    rng : numpy.random.Generator
+        Passed to every effect.
+
+    Returns
+    -------
+    U_core : ndarray, shape (N, k)
+        The voltages the core saw, V.
+    Y : ndarray, shape (N, n)
+        The displacements, µm.
+
+    Raises
+    ------
+    InputError
+        Voltages the core cannot take (see :func:`mbwpipe.model.simulate`).
     """
     U_core = U
     for effect in effects:
