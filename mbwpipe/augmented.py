@@ -31,7 +31,28 @@ def _config(params: BoucWenParams, sample_rate_hz: float) -> RigConfig:
 
 def build_augmented(params: BoucWenParams, tables: Sequence[Mapping[str, Any]], *,
                     sample_rate_hz: float) -> tuple[Effect, ...]:
-    """The predictive effects of an augmented parameter file (drift is record-specific: left out)."""
+    """The predictive effects of an augmented parameter file (drift is record-specific: left out).
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The Bouc-Wen core.
+    tables : sequence of mapping
+        The file's ``effects`` tables (their ``fitted_gain`` and ``note`` keys
+        are ignored).
+    sample_rate_hz : float
+        Sample rate of the signals the effects will act on, Hz.
+
+    Returns
+    -------
+    tuple of Effect
+        The creep, dynamics and asymmetry effects, in file order.
+
+    Raises
+    ------
+    InputError
+        A table the effects refuse (unknown type, key or axis, bad value).
+    """
     clean = [{k: v for k, v in table.items() if k not in ("fitted_gain", "note")} for table in tables]
     try:
         return build_effects(clean, _config(params, sample_rate_hz), types=PREDICTIVE)
@@ -41,7 +62,29 @@ def build_augmented(params: BoucWenParams, tables: Sequence[Mapping[str, Any]], 
 
 def simulate_augmented(params: BoucWenParams, effects: Sequence[Mapping[str, Any]], t: ArrayLike,
                        U: ArrayLike) -> FloatArray:
-    """Output (N, n) µm of the augmented model for inputs ``U`` (N, k) V at times ``t`` (N,) s."""
+    """Output (N, n) µm of the augmented model for inputs ``U`` (N, k) V at times ``t`` (N,) s.
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The Bouc-Wen core.
+    effects : sequence of mapping
+        The augmented file's ``effects`` tables (see :func:`build_augmented`).
+    t : array_like, shape (N,)
+        Sample times, s (their mean rate is the effects' sample rate).
+    U : array_like, shape (N, k)
+        Input voltages, V.
+
+    Returns
+    -------
+    ndarray, shape (N, n)
+        The outputs, µm.
+
+    Raises
+    ------
+    InputError
+        A table the effects refuse, or inputs the core cannot take.
+    """
     t_arr = np.asarray(t, dtype=np.float64)
     U_arr = np.ascontiguousarray(U, dtype=np.float64)
     rate = (t_arr.size - 1) / max(float(t_arr[-1] - t_arr[0]), 1e-12)

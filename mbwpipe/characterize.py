@@ -19,6 +19,22 @@ def experiment_rng(seed: int, name: str) -> np.random.Generator:
     """The generator of one experiment: fixed by the seed and the experiment's name.
 
     Adding or removing an experiment does not change the noise of the others.
+
+    Parameters
+    ----------
+    seed : int
+        The recording's seed, >= 0.
+    name : str
+        The experiment's name.
+
+    Returns
+    -------
+    numpy.random.Generator
+
+    Raises
+    ------
+    InputError
+        A negative seed.
     """
     if int(seed) < 0:
         raise InputError(f"seed must be >= 0, got {seed}")
@@ -47,6 +63,18 @@ def characterize(
         Peak voltage of the major loops, V (minor loops take half).
     progress : callable, optional
         Called with each experiment's name before it runs.
+
+    Returns
+    -------
+    Recording
+        One experiment per protocol step, ``source = "simulated"``, with the
+        rig file's text.
+
+    Raises
+    ------
+    InputError
+        An unknown suite, a non-positive amplitude, a negative seed, or an
+        ``[[effects]]`` table of the rig that the effects refuse.
     """
     rig = SimulatedRig(config)
     seed = config.seed if seed is None else int(seed)

@@ -22,6 +22,25 @@ def ingest(paths: Sequence[str | os.PathLike[str]], options: LabOptions | None =
     All files must have the same input and output names; each file becomes
     one experiment named by its stem.  What was excited is read from the
     inputs themselves.
+
+    Parameters
+    ----------
+    paths : sequence of path-like
+        The lab files (CSV, .mat, .npz, .npy; see :mod:`mbwpipe.formats.lab`).
+    options : LabOptions, optional
+        Renames, units, sample rate, column names (default: the convention).
+
+    Returns
+    -------
+    Recording
+
+    Raises
+    ------
+    InputError
+        No files, files with other input or output names, two files with
+        the same stem, or data that do not fit the convention.
+    FormatError
+        A file that is missing, unreadable or of an unknown type.
     """
     if not paths:
         raise InputError("no input files given")

@@ -39,7 +39,17 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class RigRun:
-    """What a rig did with one command: applied voltages, measured outputs."""
+    """What a rig did with one command: applied voltages, measured outputs.
+
+    Parameters
+    ----------
+    U : ndarray, shape (N, k)
+        Applied voltages, V (the command after the amplifier's clamp).
+    Y : ndarray, shape (N, n)
+        Outputs as the sensors read them, µm.
+    n_saturated : int
+        Samples where at least one input hit its limit.
+    """
 
     U: FloatArray  # (N, k) V, after the amplifier
     Y: FloatArray  # (N, n) µm, as the sensors read it
@@ -47,7 +57,25 @@ class RigRun:
 
 
 class SimulatedRig:
-    """A rig built from a :class:`RigConfig`."""
+    """A rig built from a :class:`RigConfig`.
+
+    Parameters
+    ----------
+    config : RigConfig
+        The rig file's contents.
+
+    Attributes
+    ----------
+    config : RigConfig
+        As given.
+    effects : tuple of Effect
+        The enabled effects of its ``[[effects]]`` tables, in file order.
+
+    Raises
+    ------
+    InputError
+        An ``[[effects]]`` table the effects refuse.
+    """
 
     def __init__(self, config: RigConfig) -> None:
         self.config = config
@@ -55,14 +83,35 @@ class SimulatedRig:
 
     @property
     def inputs(self) -> tuple[str, ...]:
+        """Names of the k inputs."""
         return self.config.inputs
 
     @property
     def outputs(self) -> tuple[str, ...]:
+        """Names of the n outputs."""
         return self.config.outputs
 
     def run(self, t: ArrayLike, U: ArrayLike, *, rng: np.random.Generator) -> RigRun:
-        """Drive the rig with commands ``U`` (N, k) V at times ``t`` (N,) s."""
+        """Drive the rig with commands ``U`` (N, k) V at times ``t`` (N,) s.
+
+        Parameters
+        ----------
+        t : array_like, shape (N,)
+            Sample times, s.
+        U : array_like, shape (N, k)
+            Commanded voltages, V.
+        rng : numpy.random.Generator
+            The only source of randomness (effects, sensor noise).
+
+        Returns
+        -------
+        RigRun
+
+        Raises
+        ------
+        InputError
+            Commands of the wrong shape, or voltages the core cannot take.
+        """
         cfg = self.config
         t_arr = np.asarray(t, dtype=np.float64)
         U_cmd = np.asarray(U, dtype=np.float64)
