@@ -67,14 +67,41 @@ def _path_steps(U: NDArray[np.float64], step_v: float, keep: NDArray[np.bool_]) 
 
 
 def turning_points(x: NDArray[np.float64], *, threshold: float) -> NDArray[np.int64]:
-    """Indices of the turning points of a 1-D signal (extremes with a retreat > ``threshold``)."""
+    """Indices of the turning points of a 1-D signal (extremes with a retreat > ``threshold``).
+
+    Parameters
+    ----------
+    x : array_like, shape (N,)
+        The signal.
+    threshold : float
+        Retreat that confirms an extreme, in the unit of ``x``.
+
+    Returns
+    -------
+    ndarray of int64
+        Increasing indices into ``x``.
+    """
     keep = np.zeros(len(x), dtype=np.bool_)
     _turns(np.ascontiguousarray(x, dtype=np.float64), float(threshold), keep)
     return np.flatnonzero(keep)
 
 
 def decimate_path(U: NDArray[np.float64], *, step_v: float = 0.5) -> NDArray[np.int64]:
-    """Indices of the samples to keep of ``U`` (N, k) V: every ``step_v`` of path, plus turning points."""
+    """Indices of the samples to keep of ``U`` (N, k) V: every ``step_v`` of path, plus turning points.
+
+    Parameters
+    ----------
+    U : array_like, shape (N, k)
+        Input voltages, V.
+    step_v : float
+        Path length (L1 over the inputs) between kept samples, V; also the
+        retreat that confirms a turning point; <= 0 keeps every sample.
+
+    Returns
+    -------
+    ndarray of int64
+        Increasing indices, the first and last sample included.
+    """
     Ua = np.ascontiguousarray(U, dtype=np.float64)
     if step_v <= 0:
         return np.arange(Ua.shape[0])
@@ -94,6 +121,22 @@ def external_loops(items: Sequence[T], j: int, signals: Callable[[T], tuple[NDAr
     input j reaches at least ``within`` of the largest peak, and of those the
     slow ones (a typical rate |dU_j/dt| at most twice the slowest's), since
     a fast loop carries dynamics that the rate-independent model lacks.
+
+    Parameters
+    ----------
+    items : sequence
+        The experiments (any type ``signals`` takes).
+    j : int
+        Index of the input.
+    signals : callable
+        ``signals(item) -> (t, U)``.
+    within : float
+        Fraction of the largest peak a loop must reach.
+
+    Returns
+    -------
+    list
+        The kept items, in their order.
     """
     if not items:
         return []

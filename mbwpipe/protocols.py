@@ -40,24 +40,84 @@ FloatArray = NDArray[np.float64]
 
 
 def triangle(t: FloatArray, *, amplitude: float, frequency_hz: float) -> FloatArray:
-    """Symmetric triangle of peak ``amplitude`` starting at 0 going up."""
+    """Symmetric triangle of peak ``amplitude`` starting at 0 going up.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Times, s.
+    amplitude : float
+        Peak, in the unit wanted (V for commands, µm for references).
+    frequency_hz : float
+        Frequency, Hz.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        The waveform at ``t``.
+    """
     phase = np.mod(np.asarray(t, dtype=np.float64) * frequency_hz, 1.0)
     return amplitude * np.where(phase < 0.25, 4 * phase, np.where(phase < 0.75, 2 - 4 * phase, 4 * phase - 4))
 
 
 def sine(t: FloatArray, *, amplitude: float, frequency_hz: float) -> FloatArray:
-    """``amplitude * sin(2 pi f t)``."""
+    """``amplitude * sin(2 pi f t)``.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Times, s.
+    amplitude : float
+        Peak, in the unit wanted (V for commands, µm for references).
+    frequency_hz : float
+        Frequency f, Hz.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        The waveform at ``t``.
+    """
     return amplitude * np.sin(2 * np.pi * frequency_hz * np.asarray(t, dtype=np.float64))
 
 
 def unipolar_triangle(t: FloatArray, *, amplitude: float, frequency_hz: float) -> FloatArray:
-    """Triangle between 0 and ``amplitude`` starting at 0 going up."""
+    """Triangle between 0 and ``amplitude`` starting at 0 going up.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Times, s.
+    amplitude : float
+        Maximum, in the unit wanted (V for commands, µm for references).
+    frequency_hz : float
+        Frequency, Hz.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        The waveform at ``t``.
+    """
     return 0.5 * amplitude * (1.0 + triangle(np.asarray(t, dtype=np.float64) - 0.25 / frequency_hz,
                                              amplitude=1.0, frequency_hz=frequency_hz))
 
 
 def unipolar_sine(t: FloatArray, *, amplitude: float, frequency_hz: float) -> FloatArray:
-    """``amplitude (1 - cos(2 pi f t)) / 2``: between 0 and ``amplitude``, starting at 0."""
+    """``amplitude (1 - cos(2 pi f t)) / 2``: between 0 and ``amplitude``, starting at 0.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Times, s.
+    amplitude : float
+        Maximum, in the unit wanted (V for commands, µm for references).
+    frequency_hz : float
+        Frequency f, Hz.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        The waveform at ``t``.
+    """
     return 0.5 * amplitude * (1.0 - np.cos(2 * np.pi * frequency_hz * np.asarray(t, dtype=np.float64)))
 
 
@@ -72,6 +132,23 @@ def multisine(t: FloatArray, *, amplitude: float, frequency_hz: float, phase_see
     scaled so that its peak over one base period is ``amplitude``.  The
     first :data:`MULTISINE_RAMP_S` seconds ramp from 0 V to the multisine
     (which is evaluated at ``t - MULTISINE_RAMP_S``).
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Times, s.
+    amplitude : float
+        Peak over one base period, in the unit wanted (V for commands, µm
+        for references).
+    frequency_hz : float
+        Base frequency, Hz.
+    phase_seed : int
+        Seed of the tones' phases.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        The waveform at ``t``.
     """
     tt = np.asarray(t, dtype=np.float64)
     phases = np.random.default_rng(phase_seed).uniform(0.0, 2 * np.pi, MULTISINE_TONES)
@@ -92,7 +169,24 @@ PERIODIC = {"triangle": triangle, "sine": sine, "unipolar_triangle": unipolar_tr
 
 
 def plateaus(t: FloatArray, *, levels_v: Sequence[float], hold_s: float, ramp_v_per_s: float) -> FloatArray:
-    """Plateaus at ``levels_v`` (starting at the first), each held ``hold_s``, joined by ramps of ``ramp_v_per_s``."""
+    """Plateaus at ``levels_v`` (starting at the first), each held ``hold_s``, joined by ramps of ``ramp_v_per_s``.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Times, s; after the last plateau the waveform stays at the last level.
+    levels_v : sequence of float
+        The plateaus' levels, V.
+    hold_s : float
+        Time each level is held, s.
+    ramp_v_per_s : float
+        Slope of the ramps between levels, V/s.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        The waveform at ``t``, V.
+    """
     times, values = [0.0], [float(levels_v[0])]
     for a, b in zip(levels_v[:-1], levels_v[1:]):
         times += [times[-1] + hold_s, times[-1] + hold_s + abs(b - a) / ramp_v_per_s]
@@ -103,6 +197,22 @@ def plateaus(t: FloatArray, *, levels_v: Sequence[float], hold_s: float, ramp_v_
 
 
 def plateau_duration(levels_v: Sequence[float], hold_s: float, ramp_v_per_s: float) -> float:
+    """Duration of :func:`plateaus` with the same arguments: every hold and every ramp.
+
+    Parameters
+    ----------
+    levels_v : sequence of float
+        The plateaus' levels, V.
+    hold_s : float
+        Time each level is held, s.
+    ramp_v_per_s : float
+        Slope of the ramps between levels, V/s.
+
+    Returns
+    -------
+    float
+        The duration, s.
+    """
     return len(levels_v) * hold_s + sum(abs(b - a) for a, b in zip(levels_v[:-1], levels_v[1:])) / ramp_v_per_s
 
 
@@ -113,7 +223,25 @@ class Drive:
 
     For ``plateaus`` the levels are ``0, +amplitude, -amplitude, 0`` V, each
     held ``hold_s``, with ramps of ``ramp_v_per_s`` between them; a
-    ``multisine`` draws its phases from ``phase_seed``.
+    ``multisine`` draws its phases from ``phase_seed``.  Calling a drive on
+    times ``t`` (N,) s gives its waveform (N,) V.
+
+    Parameters
+    ----------
+    input_index : int
+        Index of the driven input.
+    shape : str
+        The waveform, one of the above.
+    amplitude_v : float
+        Peak (unipolar shapes: maximum) voltage, V.
+    frequency_hz : float
+        Frequency of the periodic shapes and base frequency of a multisine, Hz.
+    hold_s : float
+        Hold time of each plateau, s (``plateaus``).
+    ramp_v_per_s : float
+        Slope of the ramps between plateaus, V/s (``plateaus``).
+    phase_seed : int
+        Seed of a multisine's phases.
     """
 
     input_index: int
@@ -126,6 +254,7 @@ class Drive:
 
     @property
     def levels_v(self) -> tuple[float, ...]:
+        """The levels of ``plateaus``, V: ``(0, +amplitude_v, -amplitude_v, 0)``."""
         return (0.0, self.amplitude_v, -self.amplitude_v, 0.0)
 
     def __call__(self, t: FloatArray) -> FloatArray:
@@ -141,7 +270,21 @@ class Drive:
 
 @dataclass(frozen=True)
 class ExperimentSpec:
-    """One experiment of a suite."""
+    """One experiment of a suite.
+
+    Parameters
+    ----------
+    name : str
+        The experiment's name in the recording.
+    kind : str
+        Its label (``major``, ``minor``, ``multi``, ``hold``, ``fast``).
+    duration_s : float
+        Duration, s.
+    drives : tuple of Drive
+        The driven inputs; the others stay at 0 V.
+    sample_rate_hz : float, optional
+        Sample rate, Hz; None: the rig's.
+    """
 
     name: str
     kind: str
@@ -150,7 +293,27 @@ class ExperimentSpec:
     sample_rate_hz: float | None = None  # None: the rig's
 
     def command(self, n_inputs: int, rig_rate_hz: float) -> tuple[FloatArray, FloatArray]:
-        """Times (N,) s and commands (N, k) V."""
+        """Times (N,) s and commands (N, k) V.
+
+        Parameters
+        ----------
+        n_inputs : int
+            Number of inputs k of the rig.
+        rig_rate_hz : float
+            The rig's sample rate, Hz (used unless the spec has its own).
+
+        Returns
+        -------
+        t : ndarray, shape (N,)
+            Times from 0 to ``duration_s``, s.
+        U : ndarray, shape (N, k)
+            Commands, V.
+
+        Raises
+        ------
+        InputError
+            A drive of an unknown shape.
+        """
         rate = self.sample_rate_hz or rig_rate_hz
         N = int(round(self.duration_s * rate)) + 1
         t = np.arange(N, dtype=np.float64) / rate
@@ -160,6 +323,18 @@ class ExperimentSpec:
         return t, U
 
     def describe(self, inputs: Sequence[str]) -> dict[str, object]:
+        """The spec as JSON-serialisable data (an experiment's ``info`` in a recording).
+
+        Parameters
+        ----------
+        inputs : sequence of str
+            Names of the rig's inputs, indexed by :attr:`Drive.input_index`.
+
+        Returns
+        -------
+        dict
+            Suite version, duration, sample rate and the drives.
+        """
         return {
             "suite_version": SUITE_VERSION,
             "duration_s": self.duration_s,
@@ -174,7 +349,25 @@ class ExperimentSpec:
 
 
 def paper_suite(inputs: Sequence[str], *, amplitude_v: float = 200.0) -> tuple[ExperimentSpec, ...]:
-    """The paper's protocol (Sec. VI-B-1, Fig. 8) plus ``multi_u``, for inputs ``inputs``."""
+    """The paper's protocol (Sec. VI-B-1, Fig. 8) plus ``multi_u``, for inputs ``inputs``.
+
+    Parameters
+    ----------
+    inputs : sequence of str
+        Names of the k inputs.
+    amplitude_v : float
+        Peak voltage of the major loops, V (minor loops: half; ``multi_u``:
+        0.75 of it).
+
+    Returns
+    -------
+    tuple of ExperimentSpec
+
+    Raises
+    ------
+    InputError
+        More than 12 inputs (the ``multi_u`` frequencies).
+    """
     k = len(inputs)
     if k > len(MULTI_FREQUENCIES_HZ):
         raise InputError(f"the paper suite supports up to {len(MULTI_FREQUENCIES_HZ)} inputs")
@@ -193,10 +386,27 @@ def standard_suite(inputs: Sequence[str], *, amplitude_v: float = 200.0) -> tupl
     """The paper's protocol plus the probes a diagnosis needs (suite version 1).
 
     Per input j, the others at 0 V: ``major_<j>`` and ``minor_<j>`` as in the
-    paper suite; ``hold_<j>``: ramps at 400 V/s between plateaus 0, +150,
-    -150, 0 V, each held 20 s, sampled at 1 kHz (creep, drift);
-    ``fast10_<j>`` and ``fast40_<j>``: triangles ±amplitude at 10 Hz for 10
-    periods and at 40 Hz for 20 periods (dynamics); then ``multi_u``.
+    paper suite; ``hold_<j>``: ramps at 400 V/s between plateaus 0, +0.75
+    amplitude, -0.75 amplitude, 0 V (±150 V by default), each held 20 s,
+    sampled at 1 kHz (creep, drift); ``fast10_<j>`` and ``fast40_<j>``:
+    triangles ±amplitude at 10 Hz for 10 periods and at 40 Hz for 20 periods
+    (dynamics); then ``multi_u``.
+
+    Parameters
+    ----------
+    inputs : sequence of str
+        Names of the k inputs.
+    amplitude_v : float
+        Peak voltage of the major loops, V.
+
+    Returns
+    -------
+    tuple of ExperimentSpec
+
+    Raises
+    ------
+    InputError
+        More than 12 inputs (the ``multi_u`` frequencies).
     """
     base = paper_suite(inputs, amplitude_v=amplitude_v)
     majors = [s for s in base if s.kind in ("major", "minor")]
@@ -216,8 +426,20 @@ def standard_suite(inputs: Sequence[str], *, amplitude_v: float = 200.0) -> tupl
 def multisine_suite(inputs: Sequence[str], *, amplitude_v: float = 200.0) -> tuple[ExperimentSpec, ...]:
     """Every input at once, no one-input experiment: ``ms1``..``ms3``, random-phase multisines.
 
-    Each record is 10 s; input j of record r carries tones at 1..12 x 0.1 Hz
-    (up to 1.2 Hz) with phases from seed ``100 r + j``, peak ``amplitude_v``.
+    Each record is 10 s (after the 0.5 s ramp from 0 V); input j of record r
+    carries tones at 1..12 x 0.1 Hz (up to 1.2 Hz) with phases from seed
+    ``100 r + j``, peak ``amplitude_v``.
+
+    Parameters
+    ----------
+    inputs : sequence of str
+        Names of the k inputs.
+    amplitude_v : float
+        Peak voltage of each multisine, V.
+
+    Returns
+    -------
+    tuple of ExperimentSpec
     """
     out = []
     for r in range(1, 4):
@@ -233,6 +455,22 @@ def unipolar_suite(inputs: Sequence[str], *, amplitude_v: float = 200.0) -> tupl
     ``amplitude_v``, 0.4 Hz, 3 periods) and ``uni_minor_<j>`` (0 to half of
     it); then ``multi_uni`` (k >= 2): every input at once,
     ``0.75 amplitude (1 - cos 2 pi f_j t) / 2`` with the ``multi_u`` frequencies, 10 s.
+
+    Parameters
+    ----------
+    inputs : sequence of str
+        Names of the k inputs.
+    amplitude_v : float
+        Maximum voltage of the major loops, V.
+
+    Returns
+    -------
+    tuple of ExperimentSpec
+
+    Raises
+    ------
+    InputError
+        More than 12 inputs (the ``multi_u`` frequencies).
     """
     k = len(inputs)
     if k > len(MULTI_FREQUENCIES_HZ):
@@ -253,7 +491,27 @@ SUITES = {"paper": paper_suite, "standard": standard_suite, "multisine": multisi
 
 
 def get_suite(name: str, inputs: Sequence[str], *, amplitude_v: float = 200.0) -> tuple[ExperimentSpec, ...]:
-    """The experiments of suite ``name`` for the given input names."""
+    """The experiments of suite ``name`` for the given input names.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`SUITES`: ``paper``, ``standard``, ``multisine`` or ``unipolar``.
+    inputs : sequence of str
+        Names of the k inputs.
+    amplitude_v : float
+        Peak voltage of the major loops, V.
+
+    Returns
+    -------
+    tuple of ExperimentSpec
+
+    Raises
+    ------
+    InputError
+        An unknown suite, an amplitude that is not a positive voltage, or
+        more inputs than the suite supports.
+    """
     try:
         builder = SUITES[name]
     except KeyError:

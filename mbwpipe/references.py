@@ -31,7 +31,19 @@ BUILTIN = ("triangles", "lissajous", "paper")
 
 @dataclass(frozen=True)
 class Reference:
-    """A named reference: times (N,) s and desired outputs (N, n) µm."""
+    """A named reference: times (N,) s and desired outputs (N, n) µm.
+
+    Parameters
+    ----------
+    name : str
+        Its name (the run log's experiment name).
+    t : ndarray, shape (N,)
+        Times, s.
+    R : ndarray, shape (N, n)
+        Desired outputs, µm.
+    description : str
+        One line for reports.
+    """
 
     name: str
     t: FloatArray
@@ -44,7 +56,20 @@ def _time(duration_s: float, rate_hz: float) -> FloatArray:
 
 
 def model_strokes(params: BoucWenParams, *, amplitude_v: float = 200.0) -> FloatArray:
-    """Peak-to-peak of each output i, µm, on the model's ±amplitude 0.4 Hz loop of input min(i, k-1)."""
+    """Peak-to-peak of each output i, µm, on the model's ±amplitude 0.4 Hz loop of input min(i, k-1).
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The model.
+    amplitude_v : float
+        Peak voltage of the loop, V.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        The strokes, µm.
+    """
     t = _time(2.5, 1000.0)
     out = np.zeros(params.n_outputs)
     for i in range(params.n_outputs):
@@ -56,7 +81,18 @@ def model_strokes(params: BoucWenParams, *, amplitude_v: float = 200.0) -> Float
 
 
 def triangle_amplitudes(params: BoucWenParams) -> FloatArray:
-    """Amplitude per output, µm: the paper's where the outputs are x, y, z, else 20/55 of the stroke."""
+    """Amplitude per output, µm: the paper's where the outputs are x, y, z, else 20/55 of the stroke.
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The model (its output names; its strokes at ±200 V otherwise).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Triangle amplitudes, µm (Sec. VI-C: 20, 20, 3 µm for x, y, z).
+    """
     if set(params.outputs) == set(PAPER_AMPLITUDES_UM) and params.n_outputs == 3:
         return np.array([PAPER_AMPLITUDES_UM[o] for o in params.outputs])
     return 20.0 / 55.0 * model_strokes(params)
@@ -64,7 +100,26 @@ def triangle_amplitudes(params: BoucWenParams) -> FloatArray:
 
 def triangles(params: BoucWenParams, *, rate_hz: float = 1e4, amplitudes_um: FloatArray | None = None,
               frequency_hz: float = 0.4, periods: int = 3) -> list[Reference]:
-    """One triangle reference per output axis, the others at 0 µm."""
+    """One triangle reference per output axis, the others at 0 µm (Fig. 9).
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The model (output names; default amplitudes).
+    rate_hz : float
+        Sample rate, Hz.
+    amplitudes_um : array_like, shape (n,), optional
+        Peak per output, µm; default :func:`triangle_amplitudes`.
+    frequency_hz : float
+        Triangle frequency, Hz.
+    periods : int
+        Number of periods.
+
+    Returns
+    -------
+    list of Reference
+        ``tri_<output>``, one per output.
+    """
     amps = triangle_amplitudes(params) if amplitudes_um is None else np.asarray(amplitudes_um, dtype=float)
     t = _time(periods / frequency_hz, rate_hz)
     out = []
@@ -76,7 +131,22 @@ def triangles(params: BoucWenParams, *, rate_hz: float = 1e4, amplitudes_um: Flo
 
 
 def lissajous(params: BoucWenParams, *, rate_hz: float = 1e4, amplitude_um: float = 20.0) -> Reference:
-    """The paper's Lissajous scan (Fig. 10) on the first two outputs."""
+    """The paper's Lissajous scan (Fig. 10) on the first two outputs.
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The model (number of outputs).
+    rate_hz : float
+        Sample rate, Hz.
+    amplitude_um : float
+        Peak of both sines, µm.
+
+    Returns
+    -------
+    Reference
+        ``lissajous``: 0.4 Hz on the first output, 0.3 Hz on the second, 10 s.
+    """
     t = _time(10.0, rate_hz)
     R = np.zeros((t.size, params.n_outputs))
     R[:, 0] = sine(t, amplitude=amplitude_um, frequency_hz=0.4)
@@ -86,7 +156,26 @@ def lissajous(params: BoucWenParams, *, rate_hz: float = 1e4, amplitude_um: floa
 
 
 def builtin(name: str, params: BoucWenParams, *, rate_hz: float = 1e4) -> list[Reference]:
-    """A built-in reference set: ``triangles``, ``lissajous`` or ``paper`` (both)."""
+    """A built-in reference set: ``triangles``, ``lissajous`` or ``paper`` (both).
+
+    Parameters
+    ----------
+    name : str
+        The set's name.
+    params : BoucWenParams
+        The model the references are for.
+    rate_hz : float
+        Sample rate, Hz.
+
+    Returns
+    -------
+    list of Reference
+
+    Raises
+    ------
+    InputError
+        An unknown name.
+    """
     if name == "triangles":
         return triangles(params, rate_hz=rate_hz)
     if name == "lissajous":
