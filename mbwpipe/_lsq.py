@@ -31,6 +31,30 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class LSQResult:
+    """Outcome of a least-squares solve.
+
+    Parameters
+    ----------
+    x : ndarray, shape (p,)
+        The solution (the best point evaluated).
+    fun : ndarray, shape (m,)
+        Residual at ``x``.
+    cost : float
+        ``0.5 * sum(fun**2)``.
+    nfev : int
+        Residual evaluations.
+    njev : int
+        Jacobian evaluations.
+    converged : bool
+        False when stopped by the evaluation or time budget.
+    message : str
+        Why it stopped.
+    seconds : float
+        Wall-clock time, s.
+    jac : ndarray, shape (m, p), optional
+        The last Jacobian evaluated (at or next to ``x``).
+    """
+
     x: FloatArray
     fun: FloatArray
     cost: float  # 0.5 * sum(fun**2)
@@ -47,7 +71,20 @@ class _OutOfTime(Exception):
 
 
 def parallel_columns(columns: Sequence[Callable[[], FloatArray]], out: FloatArray) -> FloatArray:
-    """Fill ``out[:, c] = columns[c]()``, in threads when the work is large enough to gain from it."""
+    """Fill ``out[:, c] = columns[c]()``, in threads when the work is large enough to gain from it.
+
+    Parameters
+    ----------
+    columns : sequence of callable
+        One callable per column, each returning an array of shape (m,).
+    out : ndarray, shape (m, c)
+        Filled in place.
+
+    Returns
+    -------
+    ndarray, shape (m, c)
+        ``out``.
+    """
     workers = min(os.cpu_count() or 1, len(columns))
     if workers > 1 and out.size > 200_000:
         def one(c: int) -> None:
@@ -86,8 +123,29 @@ def solve_bounded(fun: Callable[[FloatArray], FloatArray], jac: Callable[[FloatA
                   tol: float = 1e-10) -> LSQResult:
     """Minimise ``0.5 ||fun(x)||^2`` for ``lb <= x <= ub`` by scipy's trust-region reflective method.
 
-    ``jac(x, f)`` returns the Jacobian at ``x`` given ``f = fun(x)``.  At the
-    deadline the best point so far is returned with ``converged=False``.
+    At the deadline the best point so far is returned with ``converged=False``.
+
+    Parameters
+    ----------
+    fun : callable
+        ``fun(x) -> r``, the residual (m,) at a point (p,).
+    jac : callable
+        ``jac(x, f) -> J``, the Jacobian (m, p) at ``x`` given ``f = fun(x)``.
+    x0 : ndarray, shape (p,)
+        Start (clipped to the bounds).
+    lb, ub : ndarray, shape (p,)
+        Lower and upper bounds.
+    max_nfev : int
+        Budget of residual evaluations.
+    max_seconds : float, optional
+        Budget of wall-clock time, s (default none).
+    tol : float
+        Relative tolerance (scipy's ``ftol``, ``xtol`` and ``gtol``).
+
+    Returns
+    -------
+    LSQResult
+        The best point evaluated.
     """
     from scipy.optimize import least_squares  # ~1 s to import: only when this solver is asked for
 
@@ -132,6 +190,29 @@ def levenberg_marquardt(fun: Callable[[FloatArray], FloatArray], jac: Callable[[
     Converged when the decrease that a full Gauss-Newton step predicts is
     below ``tol`` of the cost: a damped step that happens to gain little does
     not stop it, and flat directions (which change nothing) do not hold it up.
+    At the deadline the best point so far is returned with ``converged=False``.
+
+    Parameters
+    ----------
+    fun : callable
+        ``fun(x) -> r``, the residual (m,) at a point (p,).
+    jac : callable
+        ``jac(x, f) -> J``, the Jacobian (m, p) at ``x`` given ``f = fun(x)``.
+    x0 : ndarray, shape (p,)
+        Start (clipped to the bounds).
+    lb, ub : ndarray, shape (p,)
+        Lower and upper bounds.
+    max_nfev : int
+        Budget of residual evaluations.
+    max_seconds : float, optional
+        Budget of wall-clock time, s (default none).
+    tol : float
+        Relative tolerance on the cost.
+
+    Returns
+    -------
+    LSQResult
+        The best point evaluated.
     """
     t0 = time.perf_counter()
     tracked = _Tracked(fun, None if max_seconds is None else t0 + max_seconds)
