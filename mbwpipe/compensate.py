@@ -50,9 +50,14 @@ class CompensateOptions:
 
     Parameters
     ----------
-    compensator : {"bouc-wen", "linear", "inverse-d"}
+    compensator : {"bouc-wen", "augmented", "linear", "inverse-d"}
+        The compensator (``augmented``: Bouc-Wen core plus ``effects``) or a
+        linear baseline.
     loop : {"exact", "previous"}
-        How the algebraic loop of Eq. 17 is closed (bouc-wen only).
+        How the algebraic loop of Eq. 17 is closed (bouc-wen, augmented).
+    effects : tuple of dict
+        The ``effects`` tables of an augmented parameter file (compensator
+        ``augmented`` only).
     limit_v : float or sequence of float
         Amplifier limit per input, V (symmetric).
     pinv : bool
@@ -65,6 +70,12 @@ class CompensateOptions:
         Raise instead of clamping when the reference needs more than the limits.
     max_iter : int
         Iteration cap of the exact loop per sample.
+
+    Raises
+    ------
+    InputError
+        An unknown compensator or loop, limits that are not positive
+        voltages, ``tol_v <= 0`` or ``max_iter < 1``.
     """
 
     compensator: str = "bouc-wen"
@@ -91,7 +102,27 @@ class CompensateOptions:
 
 @dataclass(frozen=True)
 class Command:
-    """A computed feedforward: commands and what the model expects of them."""
+    """A computed feedforward: commands and what the model expects of them.
+
+    Parameters
+    ----------
+    t : ndarray, shape (N,)
+        Times, s.
+    R : ndarray, shape (N, n)
+        The reference, µm.
+    U : ndarray, shape (N, k)
+        The commands, V (within the limits).
+    Y_model : ndarray, shape (N, n)
+        The model output under ``U``, µm.
+    n_saturated : int
+        Samples where at least one command was clamped to its limit.
+    n_unconverged : int
+        Samples where the exact loop did not converge within ``max_iter``.
+    mean_iterations : float
+        Fixed-point iterations per sample (0 for the linear baselines).
+    info : dict
+        JSON-serialisable settings (compensator, limits, loop, gains ...).
+    """
 
     t: FloatArray  # (N,) s
     R: FloatArray  # (N, n) µm, the reference
@@ -104,7 +135,25 @@ class Command:
 
 
 def inverse_gain(D: FloatArray, *, pinv: bool = False) -> FloatArray:
-    """D^-1 for square D (Eq. 16), D^+ otherwise or with ``pinv`` (Eq. 18-19), k x n."""
+    """D^-1 for square D (Eq. 16), D^+ otherwise or with ``pinv`` (Eq. 18-19), k x n.
+
+    Parameters
+    ----------
+    D : ndarray, shape (n, k)
+        Piezoelectric gains, µm/V.
+    pinv : bool
+        Use D^+ even when D is square.
+
+    Returns
+    -------
+    ndarray, shape (k, n)
+        The inverse gain, V/µm.
+
+    Raises
+    ------
+    InputError
+        A square, singular D without ``pinv``.
+    """
     n, k = D.shape
     s = np.linalg.svd(D, compute_uv=False)
     rank = int(np.sum(s > SINGULAR_RCOND * s[0])) if s[0] > 0 else 0
@@ -120,7 +169,20 @@ def inverse_gain(D: FloatArray, *, pinv: bool = False) -> FloatArray:
 
 
 def secant_gains(params: BoucWenParams, *, amplitude_v: float = 200.0) -> FloatArray:
-    """Per-output gain of the model's ±amplitude loop on its own input, µm/V (direct outputs only)."""
+    """Per-output gain of the model's ±amplitude loop on its own input, µm/V (direct outputs only).
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The model.
+    amplitude_v : float
+        Peak voltage of the loop, V.
+
+    Returns
+    -------
+    ndarray, shape (min(n, k),)
+        Stroke over 2 ``amplitude_v`` for outputs i < min(n, k), µm/V.
+    """
     from .references import model_strokes
 
     m = min(params.n_outputs, params.n_inputs)
@@ -152,6 +214,21 @@ def _run_kernel(params: BoucWenParams, P: FloatArray, R: FloatArray, lim: FloatA
 def feedforward(params: BoucWenParams, t: ArrayLike, R: ArrayLike, options: CompensateOptions | None = None) -> Command:
     """Commands ``U`` (N, k) V that make the model follow ``R`` (N, n) µm (Eq. 17-18).
 
+    Parameters
+    ----------
+    params : BoucWenParams
+        The identified model.
+    t : array_like, shape (N,)
+        Times, s.
+    R : array_like, shape (N, n)
+        The reference, µm.
+    options : CompensateOptions, optional
+        Compensator and settings (default: bouc-wen, exact loop).
+
+    Returns
+    -------
+    Command
+
     Raises
     ------
     InputError
@@ -162,7 +239,7 @@ def feedforward(params: BoucWenParams, t: ArrayLike, R: ArrayLike, options: Comp
     cmd = _feedforward(params, t, R, opts)
     if opts.stop_on_saturation and cmd.n_saturated:
         raise InputError(f"the reference needs more than the amplifier limits on {cmd.n_saturated} samples; "
-                         "lower it or use --on-saturation warn")
+                         "lower it or let the commands be clamped at the limits")
     return cmd
 
 
@@ -247,7 +324,30 @@ def _feedforward_augmented(params: BoucWenParams, t: FloatArray, R: FloatArray, 
 
 
 def loop_closure_cost(params: BoucWenParams, t: ArrayLike, R: ArrayLike, options: CompensateOptions) -> dict[str, float]:
-    """Model tracking RMS (µm) with the loop solved exactly and with the previous-step state."""
+    """Model tracking RMS (µm) with the loop solved exactly and with the previous-step state.
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The model.
+    t : array_like, shape (N,)
+        Times, s.
+    R : array_like, shape (N, n)
+        The reference, µm.
+    options : CompensateOptions
+        Settings; the bouc-wen compensator is used whatever ``compensator`` says.
+
+    Returns
+    -------
+    dict
+        ``exact_model_rms_um``, ``exact_model_max_um``,
+        ``previous_model_rms_um`` and ``previous_model_max_um``, µm.
+
+    Raises
+    ------
+    InputError
+        As for :func:`feedforward`.
+    """
     out = {}
     for loop in LOOPS:
         cmd = feedforward(params, t, R, CompensateOptions(**{**options.__dict__, "compensator": "bouc-wen",
@@ -273,6 +373,34 @@ def run_log(
     experiment per reference and compensator (``<ref>`` for the chosen
     compensator, ``<ref>.<baseline>`` for the baseline), each with the
     reference R, the commands U and the measured outputs Y.
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The identified model.
+    references : list of Reference
+        The references (:class:`mbwpipe.references.Reference`).
+    rig : RigConfig
+        The simulated rig to drive.
+    options : CompensateOptions
+        The compensator.
+    baseline : str, optional
+        A second compensator to run for comparison; None (or the same as
+        ``options.compensator``): none.
+    seed : int, optional
+        Seed of the rig's randomness; default the rig file's.
+    provenance : dict, optional
+        Stored in the run log.
+
+    Returns
+    -------
+    Recording
+
+    Raises
+    ------
+    InputError
+        A rig whose input or output names differ from the model's, or a
+        reference :func:`feedforward` refuses.
     """
     from .characterize import experiment_rng
     from .formats.recording import Experiment, Recording
