@@ -48,11 +48,18 @@ class LabOptions:
     rename : mapping of str to str
         Column renames applied first (``{"Ux": "u_x"}``).
     input_unit : {"V", "mV", "kV"}
-    output_unit : {"um", "µm", "nm", "mm", "m"}
+        Unit of the inputs in the files (converted to V).
+    output_unit : {"um", "µm", "micron", "nm", "mm", "m"}
+        Unit of the outputs in the files (converted to µm).
     sample_rate_hz : float, optional
-        Used when the file has no time column (t = q / rate).
+        Used when the file has no time column (t = q / rate), Hz.
     columns : sequence of str, optional
         Names of the columns of a plain 2-D .npy array.
+
+    Raises
+    ------
+    InputError
+        An unknown unit, or a sample rate that is not a positive number.
     """
 
     rename: Mapping[str, str] = field(default_factory=dict)
@@ -72,7 +79,21 @@ class LabOptions:
 
 @dataclass(frozen=True)
 class LabExperiment:
-    """One file's content in the mbwpipe convention: t (N,) s, U (N, k) V, Y (N, n) µm."""
+    """One file's content in the mbwpipe convention: t (N,) s, U (N, k) V, Y (N, n) µm.
+
+    Parameters
+    ----------
+    name : str
+        Experiment name (from the file stem, :func:`experiment_name`).
+    t : ndarray, shape (N,)
+        Times, s, strictly increasing.
+    U : ndarray, shape (N, k)
+        Inputs, V.
+    Y : ndarray, shape (N, n)
+        Outputs, µm.
+    inputs, outputs : tuple of str
+        Names of the k inputs and n outputs.
+    """
 
     name: str
     t: FloatArray
@@ -83,7 +104,18 @@ class LabExperiment:
 
 
 def experiment_name(path: Path) -> str:
-    """The file stem, with characters other than letters, digits, ``_ - .`` replaced by ``_``."""
+    """The file stem, with characters other than letters, digits, ``_ - .`` replaced by ``_``.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The file.
+
+    Returns
+    -------
+    str
+        The name (``experiment`` if nothing is left).
+    """
     return re.sub(r"[^A-Za-z0-9_.-]", "_", path.stem) or "experiment"
 
 
@@ -235,7 +267,28 @@ def _read_numpy(path: Path, opts: LabOptions) -> LabExperiment:
 
 
 def read_lab_file(path: str | os.PathLike[str], opts: LabOptions | None = None) -> LabExperiment:
-    """Read one lab export (format from the file suffix)."""
+    """Read one lab export (format from the file suffix).
+
+    Parameters
+    ----------
+    path : path-like
+        A ``.csv``, ``.txt``, ``.mat``, ``.npz`` or ``.npy`` file.
+    opts : LabOptions, optional
+        Renames, units, sample rate, column names (default: the convention).
+
+    Returns
+    -------
+    LabExperiment
+
+    Raises
+    ------
+    FormatError
+        A missing or unreadable file, an unknown suffix, or MATLAB v7.3.
+    InputError
+        Content that does not fit the convention: no input or output
+        columns, no time and no sample rate, NaN, time not increasing,
+        repeated or non-numeric columns, mismatched lengths.
+    """
     p = Path(path)
     opts = opts or LabOptions()
     if not p.is_file():
