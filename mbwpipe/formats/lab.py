@@ -125,9 +125,9 @@ def _columns_from_table(cols: Mapping[str, FloatArray], path: Path, opts: LabOpt
     y_names = [k for k in cols if k.startswith("y_") and len(k) > 2]
     found = ", ".join(cols) or "none"
     if not u_names:
-        raise InputError(f"{path}: no input columns u_<name> (columns found: {found}); map them with --map OLD=u_NAME")
+        raise InputError(f"{path}: no input columns u_<name> (columns found: {found}); rename the input columns to u_<name>")
     if not y_names:
-        raise InputError(f"{path}: no output columns y_<name> (columns found: {found}); map them with --map OLD=y_NAME")
+        raise InputError(f"{path}: no output columns y_<name> (columns found: {found}); rename the output columns to y_<name>")
     U = np.column_stack([np.asarray(cols[k], dtype=np.float64).reshape(-1) for k in u_names])
     Y = np.column_stack([np.asarray(cols[k], dtype=np.float64).reshape(-1) for k in y_names])
     t = cols.get("t")
@@ -142,7 +142,7 @@ def _finish(path: Path, opts: LabOptions, t: FloatArray | None, U: FloatArray, Y
     N = U.shape[0]
     if t is None:
         if opts.sample_rate_hz is None:
-            raise InputError(f"{path}: no time column 't'; give the sample rate (--sample-rate HZ) or map a column to t")
+            raise InputError(f"{path}: no time column 't'; give the sample rate or rename a column to t")
         t = np.arange(N, dtype=np.float64) / opts.sample_rate_hz
     if t.shape[0] != N:
         raise InputError(f"{path}: time has {t.shape[0]} samples, signals {N}")
@@ -260,7 +260,7 @@ def _read_numpy(path: Path, opts: LabOptions) -> LabExperiment:
     if arr.ndim != 2:
         raise InputError(f"{path}: a plain .npy must be 2-D (samples x columns), got shape {arr.shape}")
     if not opts.columns:
-        raise InputError(f"{path}: a plain .npy array needs its column names (--columns t,u_x,y_x,...)")
+        raise InputError(f"{path}: a plain .npy array needs its column names (e.g. t, u_x, y_x, ...)")
     if len(opts.columns) != arr.shape[1]:
         raise InputError(f"{path}: {arr.shape[1]} columns but {len(opts.columns)} names given")
     return _columns_from_table({nm: arr[:, c] for c, nm in enumerate(opts.columns)}, path, opts)
