@@ -35,7 +35,22 @@ UNITS = {"D": "µm/V", "A": "µm/V", "B": "1/V", "Gamma": "1/V"}
 
 @dataclass(frozen=True, eq=False)
 class ParamsFile:
-    """Contents of a parameter file: the model and what was said about it."""
+    """Contents of a parameter file: the model and what was said about it.
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The model.
+    fit : dict
+        Fit quality per transfer and experiment (JSON-serialisable).
+    identifiability : dict
+        What the data determined and the conventions used.
+    provenance : dict
+        Input hash, experiments used, options.
+    effects : tuple of dict
+        ``[[effects]]`` tables of an augmented model (from diagnose); empty
+        for a plain model.
+    """
 
     params: BoucWenParams
     fit: dict[str, Any] = field(default_factory=dict)
@@ -45,6 +60,23 @@ class ParamsFile:
 
 
 def params_to_json(doc: ParamsFile) -> str:
+    """The text of a parameter file (format ``mbwpipe.params``, version ``FORMAT_VERSION``).
+
+    Parameters
+    ----------
+    doc : ParamsFile
+        The contents.
+
+    Returns
+    -------
+    str
+        Deterministic JSON text, ending with a newline.
+
+    Raises
+    ------
+    InputError
+        Non-finite numbers anywhere in it.
+    """
     p = doc.params
     body: dict[str, Any] = {
         "format": FORMAT_NAME,
@@ -70,14 +102,47 @@ def params_to_json(doc: ParamsFile) -> str:
 
 
 def save_params(path: str | os.PathLike[str], doc: ParamsFile | BoucWenParams) -> None:
-    """Write a parameter file atomically."""
+    """Write a parameter file atomically.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write (replaced if it exists).
+    doc : ParamsFile or BoucWenParams
+        The contents, or a model alone.
+
+    Returns
+    -------
+    None
+
+    Raises
+    ------
+    InputError
+        Non-finite numbers in the contents.
+    """
     if isinstance(doc, BoucWenParams):
         doc = ParamsFile(params=doc)
     write_bytes_atomic(path, params_to_json(doc).encode())
 
 
 def read_params_file(path: str | os.PathLike[str]) -> ParamsFile:
-    """Read and validate a parameter file (format name, version, shapes)."""
+    """Read and validate a parameter file (format name, version, shapes).
+
+    Parameters
+    ----------
+    path : path-like
+        The file.
+
+    Returns
+    -------
+    ParamsFile
+
+    Raises
+    ------
+    FormatError
+        A missing file, not JSON, another format, a newer version, or
+        missing or invalid parameters.
+    """
     p = Path(path)
     body = read_json_document(p, FORMAT_NAME, FORMAT_VERSION, "parameter")
     try:
@@ -96,5 +161,20 @@ def read_params_file(path: str | os.PathLike[str]) -> ParamsFile:
 
 
 def load_params(path: str | os.PathLike[str]) -> BoucWenParams:
-    """The model of a parameter file, as a validated immutable :class:`BoucWenParams`."""
+    """The model of a parameter file, as a validated immutable :class:`BoucWenParams`.
+
+    Parameters
+    ----------
+    path : path-like
+        The file.
+
+    Returns
+    -------
+    BoucWenParams
+
+    Raises
+    ------
+    FormatError
+        As for :func:`read_params_file`.
+    """
     return read_params_file(path).params

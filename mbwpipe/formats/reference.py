@@ -25,7 +25,33 @@ FloatArray = NDArray[np.float64]
 
 
 def read_reference_csv(path: str | os.PathLike[str], outputs: Sequence[str]) -> tuple[str, FloatArray, FloatArray]:
-    """(name, t (N,) s, R (N, n) µm) from a reference CSV for a model with outputs ``outputs``."""
+    """(name, t (N,) s, R (N, n) µm) from a reference CSV for a model with outputs ``outputs``.
+
+    Parameters
+    ----------
+    path : path-like
+        The CSV file.
+    outputs : sequence of str
+        The model's output names; the file must have exactly their ``y_`` columns.
+
+    Returns
+    -------
+    name : str
+        From the file stem.
+    t : ndarray, shape (N,)
+        Times, s.
+    R : ndarray, shape (N, n)
+        The reference, µm, columns in the order of ``outputs``.
+
+    Raises
+    ------
+    FormatError
+        A missing or unreadable file.
+    InputError
+        No ``t`` column, ``y_`` columns that do not match ``outputs``,
+        non-numeric, NaN or missing values, fewer than 2 samples, or time
+        not strictly increasing.
+    """
     import pandas as pd
 
     p = Path(path)
@@ -62,6 +88,22 @@ def read_reference_csv(path: str | os.PathLike[str], outputs: Sequence[str]) -> 
 
 
 def command_csv(t: FloatArray, U: FloatArray, inputs: Sequence[str]) -> bytes:
+    """The text of a command export: a header ``t, u_<input>...``, then one row per sample.
+
+    Parameters
+    ----------
+    t : ndarray, shape (N,)
+        Times, s.
+    U : ndarray, shape (N, k)
+        Command voltages, V.
+    inputs : sequence of str
+        Names of the k inputs.
+
+    Returns
+    -------
+    bytes
+        UTF-8 CSV text, floats at full precision (``repr``).
+    """
     buf = io.StringIO()
     buf.write(",".join(["t", *(f"u_{x}" for x in inputs)]) + "\n")
     for row in np.column_stack([t, U]):
@@ -70,7 +112,28 @@ def command_csv(t: FloatArray, U: FloatArray, inputs: Sequence[str]) -> bytes:
 
 
 def write_command_csv(path: str | os.PathLike[str], t: FloatArray, U: FloatArray, inputs: Sequence[str]) -> None:
-    """Write command voltages ``U`` (N, k) V at times ``t`` (N,) s atomically."""
+    """Write command voltages ``U`` (N, k) V at times ``t`` (N,) s atomically.
+
+    Parameters
+    ----------
+    path : path-like
+        The CSV file to write.
+    t : ndarray, shape (N,)
+        Times, s.
+    U : ndarray, shape (N, k)
+        Command voltages, V.
+    inputs : sequence of str
+        Names of the k inputs.
+
+    Returns
+    -------
+    None
+
+    Raises
+    ------
+    InputError
+        Shapes that do not match.
+    """
     if U.ndim != 2 or U.shape[1] != len(inputs) or U.shape[0] != t.shape[0]:
         raise InputError("commands must be (N, k) with N times and k input names")
     write_bytes_atomic(path, command_csv(t, U, inputs))

@@ -61,9 +61,32 @@ FloatArray = NDArray[np.float64]
 class RigConfig:
     """A parsed, validated rig configuration.
 
-    ``limit_v`` (k,) in V, ``noise_rms_um`` (n,) and ``quantum_um`` in µm,
-    ``effects`` the raw ``[[effects]]`` tables, ``text`` the file's text
-    (stored in every recording made with it).
+    Parameters
+    ----------
+    name : str
+        The rig's name.
+    description : str
+        Free text.
+    seed : int
+        Default seed of its recordings, >= 0.
+    sample_rate_hz : float
+        Sample rate, Hz.
+    params : BoucWenParams
+        The Bouc-Wen core (names of the inputs and outputs).
+    limit_v : ndarray, shape (k,)
+        Symmetric amplifier limits, V.
+    noise_rms_um : ndarray, shape (n,)
+        Sensor white noise, µm RMS.
+    quantum_um : float
+        Sensor quantisation step, µm (0: none).
+    effects : tuple of dict
+        The raw ``[[effects]]`` tables (built by :mod:`mbwpipe.effects`).
+    sensor_bandwidth_hz : float
+        First-order sensor bandwidth, Hz (0: none).
+    text : str
+        The file's text (stored in every recording made with it).
+    extra : dict
+        Further settings; not read from the file (empty after :func:`parse_rig`).
     """
 
     name: str
@@ -81,21 +104,48 @@ class RigConfig:
 
     @property
     def inputs(self) -> tuple[str, ...]:
+        """Names of the k inputs."""
         return self.params.inputs
 
     @property
     def outputs(self) -> tuple[str, ...]:
+        """Names of the n outputs."""
         return self.params.outputs
 
 
 def builtin_rigs() -> list[str]:
-    """Names of the rigs shipped with mbwpipe."""
+    """Names of the rigs shipped with mbwpipe.
+
+    Returns
+    -------
+    list of str
+        File stems in ``mbwpipe/rigs/``, sorted.
+    """
     folder = resources.files("mbwpipe") / "rigs"
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
 def per_channel(value: Any, count: int, what: str) -> FloatArray:
-    """One number per channel from one number or ``count`` numbers; InputError naming ``what`` otherwise."""
+    """One number per channel from one number or ``count`` numbers.
+
+    Parameters
+    ----------
+    value : float or sequence of float
+        One number (repeated) or ``count`` numbers.
+    count : int
+        Number of channels.
+    what : str
+        Names the setting in the error.
+
+    Returns
+    -------
+    ndarray, shape (count,)
+
+    Raises
+    ------
+    InputError
+        Another number of values, or non-finite ones.
+    """
     arr = np.array(value, dtype=np.float64).reshape(-1)
     if arr.size == 1:
         arr = np.full(count, float(arr[0]))
@@ -111,7 +161,26 @@ TABLE_KEYS = {"amplifier": ("limit_v",), "sensor": ("noise_rms_um", "quantum_um"
 
 
 def check_keys(table: Mapping[str, Any], known: Sequence[str], *, prefix: str = "") -> None:
-    """A key the format does not know is an error naming it and the closest known key (a typo is not a default)."""
+    """A key the format does not know is an error naming it and the closest known key (a typo is not a default).
+
+    Parameters
+    ----------
+    table : mapping
+        The table read.
+    known : sequence of str
+        The keys it may have.
+    prefix : str
+        Put before the keys in the error (e.g. ``"sensor."``).
+
+    Returns
+    -------
+    None
+
+    Raises
+    ------
+    InputError
+        An unknown key.
+    """
     import difflib
 
     for key in table:
@@ -122,7 +191,27 @@ def check_keys(table: Mapping[str, Any], known: Sequence[str], *, prefix: str = 
 
 
 def parse_rig(text: str, *, origin: str = "<rig>") -> RigConfig:
-    """Parse rig TOML text; errors name ``origin``."""
+    """Parse rig TOML text.
+
+    Parameters
+    ----------
+    text : str
+        The TOML text.
+    origin : str
+        Where it came from, named in the errors; its stem is the rig's name
+        when the text has none.
+
+    Returns
+    -------
+    RigConfig
+
+    Raises
+    ------
+    FormatError
+        Not TOML, another format, a newer version, missing or unknown keys,
+        or invalid values.  The ``[[effects]]`` tables are only checked for
+        a ``type`` here (the effects check the rest when the rig is built).
+    """
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -182,7 +271,23 @@ def parse_rig(text: str, *, origin: str = "<rig>") -> RigConfig:
 
 
 def load_rig(name_or_path: str | os.PathLike[str] | None = None) -> RigConfig:
-    """Load a rig from a TOML path or a built-in name (default: the paper's PT230.94)."""
+    """Load a rig from a TOML path or a built-in name (default: the paper's PT230.94).
+
+    Parameters
+    ----------
+    name_or_path : str or path-like, optional
+        A ``.toml`` file, or the name of a built-in rig (``.`` and ``-`` read
+        as ``_``); default :data:`DEFAULT_RIG`.
+
+    Returns
+    -------
+    RigConfig
+
+    Raises
+    ------
+    FormatError
+        No such file or built-in rig, or a file :func:`parse_rig` refuses.
+    """
     if name_or_path is None:
         name_or_path = DEFAULT_RIG
     p = Path(name_or_path)
