@@ -90,6 +90,12 @@ class Experiment:
         JSON-serialisable details (waveform, saturation counts ...).
     R : array_like, shape (N, n), optional
         The reference the outputs were to follow, µm (run logs of compensate).
+
+    Raises
+    ------
+    InputError
+        A bad name, fewer than 2 samples, arrays of different lengths or
+        shapes, NaN or infinite values, or time not strictly increasing.
     """
 
     name: str
@@ -143,10 +149,12 @@ class Experiment:
 
     @property
     def n_samples(self) -> int:
+        """Number of samples N."""
         return int(self.t.shape[0])
 
     @property
     def duration_s(self) -> float:
+        """Time from the first to the last sample, s."""
         return float(self.t[-1] - self.t[0])
 
     @property
@@ -164,13 +172,22 @@ class Recording:
     inputs, outputs : tuple of str
         Names of the k inputs (V) and n outputs (µm), shared by all experiments.
     experiments : tuple of Experiment
-    source : {"simulated", "lab"}
+        At least one, with distinct names.
+    source : {"simulated", "lab", "command"}
+        Where the data come from (``command``: compensator commands exported
+        for a real rig, whose outputs are the model's prediction).
     seed : int or None
         Seed of a simulated recording.
     provenance : dict
         JSON-serialisable: what made it (rig name, input file hashes, options).
     rig_config : str or None
         Text of the rig configuration (TOML) of a simulated recording.
+
+    Raises
+    ------
+    InputError
+        An unknown source, repeated or missing names, no experiment, or
+        experiments whose channels do not match the names.
     """
 
     inputs: tuple[str, ...]
@@ -213,19 +230,33 @@ class Recording:
         return np.max([column_ranges(e.U) for e in self.experiments], axis=0)
 
     def moved_inputs(self, e: Experiment) -> tuple[str, ...]:
-        """Names of the inputs that move in experiment ``e``, relative to each input's own range (any units)."""
+        """Names of the inputs that move in experiment ``e``, relative to each input's own range (any units).
+
+        Parameters
+        ----------
+        e : Experiment
+            One of the recording's experiments.
+
+        Returns
+        -------
+        tuple of str
+            See :func:`excited_inputs`.
+        """
         return excited_inputs(e.U, self.inputs, ranges=self.input_ranges_v)
 
     @property
     def n_inputs(self) -> int:
+        """Number of inputs k."""
         return len(self.inputs)
 
     @property
     def n_outputs(self) -> int:
+        """Number of outputs n."""
         return len(self.outputs)
 
     @property
     def n_samples(self) -> int:
+        """Number of samples of all experiments."""
         return sum(e.n_samples for e in self.experiments)
 
     def select(self, inputs: Sequence[str] | None = None, outputs: Sequence[str] | None = None) -> Recording:
@@ -233,6 +264,20 @@ class Recording:
 
         Experiments in which a dropped input moves are dropped too (the
         sub-model could not explain them).
+
+        Parameters
+        ----------
+        inputs, outputs : sequence of str, optional
+            The names to keep, in the order wanted; default (or empty) all.
+
+        Returns
+        -------
+        Recording
+
+        Raises
+        ------
+        InputError
+            A name the recording lacks, or no experiment left.
         """
         ins = tuple(inputs) if inputs else self.inputs
         outs = tuple(outputs) if outputs else self.outputs
@@ -259,6 +304,22 @@ class Recording:
         return Recording(ins, outs, tuple(exps), self.source, self.seed, self.provenance, self.rig_config)
 
     def experiment(self, name: str) -> Experiment:
+        """The experiment named ``name``.
+
+        Parameters
+        ----------
+        name : str
+            Its name.
+
+        Returns
+        -------
+        Experiment
+
+        Raises
+        ------
+        InputError
+            No experiment of that name.
+        """
         for e in self.experiments:
             if e.name == name:
                 return e
@@ -277,6 +338,22 @@ def excited_inputs(U: ArrayLike, names: tuple[str, ...], *, ranges: ArrayLike | 
     :attr:`Recording.input_ranges_v`), so the rule is the same whatever the
     unit or scale of each input.  Without ``ranges`` (one experiment alone),
     relative to the largest peak-to-peak of any input in ``U``.
+
+    Parameters
+    ----------
+    U : array_like, shape (N, k)
+        Inputs, V (or any unit, the same as ``ranges``).
+    names : tuple of str
+        Names of the k inputs.
+    ranges : array_like, shape (k,), optional
+        Reference range of each input, V.
+    rel_tol : float
+        Fraction of the range above which an input moves.
+
+    Returns
+    -------
+    tuple of str
+        The moving inputs' names, in input order.
     """
     ptp = column_ranges(U)
     ref = np.full(ptp.shape, float(ptp.max(initial=0.0))) if ranges is None else np.asarray(ranges, dtype=np.float64)
@@ -320,7 +397,19 @@ def _decode_block(data: bytes) -> tuple[int, FloatArray, FloatArray]:
 
 
 def write_recording(path: str | os.PathLike[str], rec: Recording) -> None:
-    """Write ``rec`` to ``path`` (atomically: a failure leaves no file)."""
+    """Write ``rec`` to ``path`` (atomically: a failure leaves no file).
+
+    Parameters
+    ----------
+    path : path-like
+        The MCAP file to write (replaced if it exists).
+    rec : Recording
+        The recording.
+
+    Returns
+    -------
+    None
+    """
     from mcap.writer import CompressionType, Writer
 
     with atomic_output(path) as fh:
@@ -391,6 +480,15 @@ def _check_header(meta: dict[str, str], path: Path) -> int:
 
 def read_recording(path: str | os.PathLike[str]) -> Recording:
     """Read a recording, checking its format name and version.
+
+    Parameters
+    ----------
+    path : path-like
+        The MCAP file.
+
+    Returns
+    -------
+    Recording
 
     Raises
     ------
