@@ -218,13 +218,14 @@ def plateau_duration(levels_v: Sequence[float], hold_s: float, ramp_v_per_s: flo
 
 @dataclass(frozen=True)
 class Drive:
-    """The waveform on one input: ``shape`` is ``triangle``, ``sine``, ``plateaus``,
-    ``unipolar_triangle``, ``unipolar_sine`` or ``multisine``.
+    """The waveform on one input.
 
-    For ``plateaus`` the levels are ``0, +amplitude, -amplitude, 0`` V, each
-    held ``hold_s``, with ramps of ``ramp_v_per_s`` between them; a
-    ``multisine`` draws its phases from ``phase_seed``.  Calling a drive on
-    times ``t`` (N,) s gives its waveform (N,) V.
+    ``shape`` is ``triangle``, ``sine``, ``plateaus``, ``unipolar_triangle``,
+    ``unipolar_sine`` or ``multisine``.  For ``plateaus`` the levels are
+    ``0, +amplitude, -amplitude, 0`` V, each held ``hold_s``, with ramps of
+    ``ramp_v_per_s`` between them; a ``multisine`` draws its phases from
+    ``phase_seed``.  Calling a drive on times ``t`` (N,) s gives its
+    waveform (N,) V.
 
     Parameters
     ----------
