@@ -52,7 +52,6 @@ ALLOWED = {
     # mbwpipe/blind.py
     ("mbwpipe.blind", "blind"),
     ("mbwpipe.blind", "expected_verdict"),
-    ("mbwpipe.blind", "report_markdown"),
     ("mbwpipe.blind", "run_trial"),
     ("mbwpipe.blind", "score"),
     # mbwpipe/cli.py (typer shows a command's docstring as its --help text)
@@ -70,20 +69,15 @@ ALLOWED = {
     ("mbwpipe.diagnose", "Diagnosis"),
     ("mbwpipe.diagnose", "diagnose"),
     ("mbwpipe.diagnose", "noise_floor"),
-    ("mbwpipe.diagnose", "report_markdown"),
     # mbwpipe/evaluate.py
     ("mbwpipe.evaluate", "LoopStats"),
-    ("mbwpipe.evaluate", "evaluate"),
     ("mbwpipe.evaluate", "loop_stats"),
-    ("mbwpipe.evaluate", "report_markdown"),
     # mbwpipe/formats/gap.py
-    ("mbwpipe.formats.gap", "read_gap"),
     # mbwpipe/identify.py
     ("mbwpipe.identify", "IdentifyResult"),
     ("mbwpipe.identify", "fit_quality"),
     # mbwpipe/scenario.py
     ("mbwpipe.scenario", "Scenario"),
-    ("mbwpipe.scenario", "Scenario.truth"),
     ("mbwpipe.scenario", "draw"),
     ("mbwpipe.scenario", "record"),
     # mbwpipe/view.py

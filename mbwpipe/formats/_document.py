@@ -121,5 +121,17 @@ def read_document(cls: type[T], path: str | os.PathLike[str], format_name: str, 
 
 
 def write_document(path: str | os.PathLike[str], obj: Any, format_name: str, version: int) -> None:
-    """Write ``obj`` as its JSON document, atomically (:func:`mbwpipe._io.write_bytes_atomic`)."""
+    """Write ``obj`` as its JSON document, atomically (:func:`mbwpipe._io.write_bytes_atomic`).
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write.
+    obj : dataclass instance
+        The contents (see :func:`document`).
+    format_name : str
+        The format's name.
+    version : int
+        The format version written.
+    """
     write_bytes_atomic(path, to_json(document(obj, format_name, version)).encode())

@@ -63,17 +63,45 @@ class BlindResult:
 
 
 def blind_document(b: BlindResult) -> dict[str, Any]:
-    """The JSON document of ``b`` (format ``mbwpipe.blind``)."""
+    """The JSON document of ``b`` (format ``FORMAT_NAME``, version ``FORMAT_VERSION``).
+
+    Parameters
+    ----------
+    b : BlindResult
+        The contents.
+
+    Returns
+    -------
+    dict
+        Ready for :func:`mbwpipe._io.to_json`.
+    """
     return document(b, FORMAT_NAME, FORMAT_VERSION)
 
 
 def write_blind(path: str | os.PathLike[str], b: BlindResult) -> None:
-    """Write a blind-check file atomically."""
+    """Write a blind-check file atomically: a failure leaves no partial file.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write (.json).
+    b : BlindResult
+        The contents.
+    """
     write_document(path, b, FORMAT_NAME, FORMAT_VERSION)
 
 
 def read_blind(path: str | os.PathLike[str]) -> BlindResult:
     """Read and validate a blind-check file.
+
+    Parameters
+    ----------
+    path : path-like
+        The file (.json).
+
+    Returns
+    -------
+    BlindResult
 
     Raises
     ------

@@ -77,17 +77,45 @@ class Gap:
 
 
 def gap_document(g: Gap) -> dict[str, Any]:
-    """The JSON document of ``g`` (format ``mbwpipe.gap``)."""
+    """The JSON document of ``g`` (format ``FORMAT_NAME``, version ``FORMAT_VERSION``).
+
+    Parameters
+    ----------
+    g : Gap
+        The contents.
+
+    Returns
+    -------
+    dict
+        Ready for :func:`mbwpipe._io.to_json`.
+    """
     return document(g, FORMAT_NAME, FORMAT_VERSION)
 
 
 def write_gap(path: str | os.PathLike[str], g: Gap) -> None:
-    """Write a diagnosis file atomically."""
+    """Write a diagnosis file atomically: a failure leaves no partial file.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write (.json).
+    g : Gap
+        The contents.
+    """
     write_document(path, g, FORMAT_NAME, FORMAT_VERSION)
 
 
 def read_gap(path: str | os.PathLike[str]) -> Gap:
     """Read and validate a diagnosis file (format name, version, the keys every version has).
+
+    Parameters
+    ----------
+    path : path-like
+        The file (.json).
+
+    Returns
+    -------
+    Gap
 
     Raises
     ------

@@ -73,17 +73,45 @@ class Metrics:
 
 
 def metrics_document(m: Metrics) -> dict[str, Any]:
-    """The JSON document of ``m`` (format ``mbwpipe.metrics``)."""
+    """The JSON document of ``m`` (format ``FORMAT_NAME``, version ``FORMAT_VERSION``).
+
+    Parameters
+    ----------
+    m : Metrics
+        The contents.
+
+    Returns
+    -------
+    dict
+        Ready for :func:`mbwpipe._io.to_json`.
+    """
     return document(m, FORMAT_NAME, FORMAT_VERSION)
 
 
 def write_metrics(path: str | os.PathLike[str], m: Metrics) -> None:
-    """Write a metrics file atomically."""
+    """Write a metrics file atomically: a failure leaves no partial file.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write (.json).
+    m : Metrics
+        The contents.
+    """
     write_document(path, m, FORMAT_NAME, FORMAT_VERSION)
 
 
 def read_metrics(path: str | os.PathLike[str]) -> Metrics:
     """Read and validate a metrics file.
+
+    Parameters
+    ----------
+    path : path-like
+        The file (.json).
+
+    Returns
+    -------
+    Metrics
 
     Raises
     ------

@@ -70,17 +70,45 @@ class Truth:
 
 
 def truth_document(t: Truth) -> dict[str, Any]:
-    """The JSON document of ``t`` (format ``mbwpipe.truth``)."""
+    """The JSON document of ``t`` (format ``FORMAT_NAME``, version ``FORMAT_VERSION``).
+
+    Parameters
+    ----------
+    t : Truth
+        The contents.
+
+    Returns
+    -------
+    dict
+        Ready for :func:`mbwpipe._io.to_json`.
+    """
     return document(t, FORMAT_NAME, FORMAT_VERSION)
 
 
 def write_truth(path: str | os.PathLike[str], t: Truth) -> None:
-    """Write a truth file atomically."""
+    """Write a truth file atomically: a failure leaves no partial file.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write (.json).
+    t : Truth
+        The contents.
+    """
     write_document(path, t, FORMAT_NAME, FORMAT_VERSION)
 
 
 def read_truth(path: str | os.PathLike[str]) -> Truth:
     """Read and validate a truth file.
+
+    Parameters
+    ----------
+    path : path-like
+        The file (.json).
+
+    Returns
+    -------
+    Truth
 
     Raises
     ------
