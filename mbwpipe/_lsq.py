@@ -17,6 +17,8 @@ differences, in parallel threads: the model kernels release the GIL).
 
 from __future__ import annotations
 
+from typing import Literal
+
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -270,4 +272,5 @@ def levenberg_marquardt(fun: Callable[[FloatArray], FloatArray], jac: Callable[[
 
 STALL_STEPS = 3  # accepted LM steps in a row gaining less than tol: converged
 
-SOLVERS = {"lm": levenberg_marquardt, "trf": solve_bounded}
+SolverName = Literal["lm", "trf"]
+SOLVERS = {"lm": levenberg_marquardt, "trf": solve_bounded}  # keys: the names of SolverName

@@ -12,16 +12,55 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
-from collections.abc import Callable
+import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
 import typer
+from typer import _click  # typer's own copy of Click (typer >= 0.26 does not import click)
+from typer.core import TyperGroup
 
 from . import __version__
+from ._lsq import SolverName
+from .compensate import BaselineName, CompensatorName, LoopName, OnSaturation
 from .errors import InputError, MbwpipeError
+from .identify import InitialState, Method
+
+
+class _OneLineErrors(TyperGroup):
+    """Usage errors (an unknown option, a bad value) as one line on stderr and exit code 2, like the library's."""
+
+    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None, complete_var: str | None = None,
+             standalone_mode: bool = True, windows_expand_args: bool = True, **extra: Any) -> Any:
+        try:
+            rv = super().main(args=args, prog_name=prog_name, complete_var=complete_var, standalone_mode=False,
+                              windows_expand_args=windows_expand_args, **extra)
+        except _click.exceptions.NoArgsIsHelpError as exc:
+            exc.show()
+            code = exc.exit_code
+        except _click.exceptions.UsageError as exc:
+            where = exc.ctx.command_path if exc.ctx is not None else "mbwpipe"
+            typer.echo(f"{where}: error: {exc.format_message()} (see {where} --help)", err=True)
+            code = exc.exit_code
+        except _click.exceptions.ClickException as exc:
+            typer.echo(f"mbwpipe: error: {exc.format_message()}", err=True)
+            code = exc.exit_code
+        except typer.Abort:
+            typer.echo("mbwpipe: aborted", err=True)
+            code = 1
+        else:
+            if not standalone_mode:
+                return rv
+            code = rv if isinstance(rv, int) else 0
+        if standalone_mode:
+            sys.exit(code)
+        raise typer.Exit(code)
+
+
 
 app = typer.Typer(
+    cls=_OneLineErrors,
     name="mbwpipe",
     no_args_is_help=True,
     add_completion=False,
@@ -128,9 +167,8 @@ def characterize(
     rig: Annotated[
         str, typer.Option("--rig", help="Rig file (TOML) or built-in rig: pt230_94 (realistic), pt230_94_noise, pt230_94_ideal.")
     ] = "pt230_94",
-    suite: Annotated[
-        str, typer.Option("--suite", help="Protocol suite: paper, standard, multisine or unipolar (mbwpipe.protocols).")
-    ] = "paper",
+    suite: Annotated[str, typer.Option("--suite", help="Protocol suite: paper, standard, multisine or unipolar "
+                                         "(mbwpipe.protocols).")] = "paper",
     seed: Annotated[int | None, typer.Option("--seed", help="Seed of noise and effects (default: the rig's).")] = None,
     amplitude: Annotated[float, typer.Option("--amplitude", help="Peak voltage of the major loops, V.")] = 200.0,
     rrd: Rrd = None,
@@ -154,10 +192,10 @@ def ingest(
     rename: Annotated[
         list[str] | None, typer.Option("--map", help="Rename a column: OLD=NEW (e.g. Ux=u_x, time=t). Repeatable.")
     ] = None,
-    input_unit: Annotated[str, typer.Option("--input-unit", help="Unit of the input columns: V, mV, kV.")] = "V",
-    output_unit: Annotated[
-        str, typer.Option("--output-unit", help="Unit of the output columns: um, nm, mm, m.")
-    ] = "um",
+    input_unit: Annotated[str, typer.Option("--input-unit", help="Unit of the input columns: V, mV, kV.")
+                          ] = "V",
+    output_unit: Annotated[str, typer.Option("--output-unit", help="Unit of the output columns: um, nm, mm, m.")
+                           ] = "um",
     sample_rate: Annotated[
         float | None, typer.Option("--sample-rate", help="Sample rate, Hz, for files without a time column.")
     ] = None,
@@ -191,7 +229,8 @@ def ingest(
 def identify(
     recording: Annotated[Path, typer.Argument(help="Recording (.mcap) from characterize or ingest.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Parameter file to write (.json).")],
-    method: Annotated[str, typer.Option("--method", help="auto, staged (paper Sec. IV) or joint.")] = "auto",
+    method: Annotated[Method, typer.Option("--method", help="staged (paper Sec. IV), joint, or auto (staged when "
+                                           "one-input experiments exist).")] = "auto",
     experiments: Annotated[
         str | None, typer.Option("--experiments", help="Experiments to use, comma separated (default all).")
     ] = None,
@@ -205,8 +244,7 @@ def identify(
     offsets: Annotated[
         bool, typer.Option("--offsets/--no-offsets", help="Treat a constant sensor offset per experiment as nuisance.")
     ] = True,
-    initial_state: Annotated[
-        str, typer.Option("--initial-state", help="zero (h = 0 at each record's start), rest (h = 0 at 0 V before "
+    initial_state: Annotated[InitialState, typer.Option("--initial-state", help="zero (h = 0 at each record's start), rest (h = 0 at 0 V before "
                           "it: the record starts with a command step from rest), fit (a parameter per record; unknown "
                           "history) or auto (fit for lab recordings, zero for simulated ones).")
     ] = "auto",
@@ -214,14 +252,14 @@ def identify(
     max_seconds: Annotated[
         float | None, typer.Option("--max-seconds", help="Wall-clock budget, s: fits stop at their best point then.")
     ] = None,
-    solver: Annotated[str, typer.Option("--solver", help="lm (own Levenberg-Marquardt) or trf (scipy).")] = "lm",
+    solver: Annotated[SolverName, typer.Option("--solver", help="lm (own Levenberg-Marquardt) or trf (scipy).")
+                      ] = "lm",
     quiet: Quiet = False,
 ) -> None:
     """Identify the multivariable Bouc-Wen model (D, A, B, Gamma) from a recording."""
-    from ._io import sha256_file
-    from .formats.params import ParamsFile, save_params
+    from .formats.params import save_params
     from .formats.recording import read_recording
-    from .identify import IdentifyOptions
+    from .identify import IdentifyOptions, parameter_file
     from .identify import identify as run
 
     _distinct_output(output, recording)
@@ -229,22 +267,10 @@ def identify(
     if inputs or outputs:
         rec = rec.select(_csv(inputs), _csv(outputs))
     opts = IdentifyOptions(method=method, experiments=_csv(experiments), decimate=decimate, offsets=offsets,
-                           initial_state=initial_state, max_nfev=max_nfev, max_seconds=max_seconds, solver=solver)
+                           initial_state=initial_state, max_nfev=max_nfev, max_seconds=max_seconds,
+                           solver=solver)
     res = run(rec, opts, progress=_say(quiet))
-    provenance = {
-        "stage": "identify",
-        "mbwpipe_version": __version__,
-        "recording": recording.name,
-        "recording_sha256": sha256_file(recording),
-        "recording_source": rec.source,
-        "experiments_used": sorted({e for s in res.stages for e in s.get("experiments", [])}),
-        "options": {"method": method, "experiments": opts.experiments, "inputs": rec.inputs, "outputs": rec.outputs,
-                    "decimate": decimate, "offsets": offsets, "initial_state": initial_state, "max_nfev": max_nfev,
-                    "max_seconds": max_seconds, "solver": solver},
-        "stages": res.stages,
-    }
-    save_params(output, ParamsFile(res.params, fit=res.fit, identifiability=res.identifiability,
-                                   provenance=provenance))
+    save_params(output, parameter_file(res, rec, opts, recording_file=recording))
     tr = res.fit["transfers"]
     direct = [tr[key]["rms_pct"] for key in res.fit["direct_transfers"] if key in tr and tr[key]["rms_pct"]]
     worst_um = max((v["rms_um"] for v in tr.values()), default=None)
@@ -271,12 +297,12 @@ def compensate(
                                   "nothing is simulated.")
     ] = None,
     rig: Annotated[str, typer.Option("--rig", help="Rig to drive (TOML or built-in name).")] = "pt230_94",
-    compensator: Annotated[str, typer.Option("--compensator", help="bouc-wen (Eq. 17-18), augmented (with the "
-                                             "effects of a diagnosed parameter file), linear or inverse-d.")
-                           ] = "bouc-wen",
-    baseline: Annotated[str, typer.Option("--baseline", help="Also run this baseline: linear, inverse-d or none.")
+    compensator: Annotated[CompensatorName, typer.Option("--compensator", help="bouc-wen (Eq. 17-18), augmented (with "
+                                                     "the effects of a diagnosed parameter file), linear or "
+                                                     "inverse-d.")] = "bouc-wen",
+    baseline: Annotated[BaselineName, typer.Option("--baseline", help="Also run this baseline (or none).")
                         ] = "linear",
-    loop: Annotated[str, typer.Option("--loop", help="Close U -> H(U) -> U exactly, or with the previous state.")
+    loop: Annotated[LoopName, typer.Option("--loop", help="Close U -> H(U) -> U exactly, or with the previous state.")
                     ] = "exact",
     pinv: Annotated[bool, typer.Option("--pinv", help="Use D^+ even for a square D (e.g. a singular one).")] = False,
     gain: Annotated[
@@ -285,7 +311,7 @@ def compensate(
     ] = None,
     limit: Annotated[float | None, typer.Option("--limit", help="Amplifier limit, V (default: the rig's, "
                                                 "or 250 V for --export).")] = None,
-    on_saturation: Annotated[str, typer.Option("--on-saturation", help="warn (clamp and go on) or stop.")
+    on_saturation: Annotated[OnSaturation, typer.Option("--on-saturation", help="warn (clamp and go on) or stop.")
                              ] = "warn",
     seed: Annotated[int | None, typer.Option("--seed", help="Seed of the rig's noise (default: the rig's).")
                     ] = None,
@@ -293,56 +319,42 @@ def compensate(
     quiet: Quiet = False,
 ) -> None:
     """Feedforward-compensate a reference with the identified model; run it on a rig or export the commands."""
-    from ._io import sha256_file
-    from .compensate import CompensateOptions, feedforward, run_log
+    from ._io import file_provenance
+    from .compensate import CompensateOptions, classical_if_no_effects, command_recording, feedforward, run_log
     from .formats.params import read_params_file
-    from .formats.recording import Experiment, Recording, write_recording
-    from .formats.reference import read_reference_csv, write_command_csv
+    from .formats.recording import write_recording
+    from .formats.reference import write_command_csv
     from .formats.rig import DEFAULT_LIMIT_V, DEFAULT_SAMPLE_RATE_HZ, load_rig
-    from .references import BUILTIN, Reference, builtin
+    from .references import BUILTIN, resolve
 
     if (output is None) == (export is None):
         raise InputError("give exactly one of --output RUN.mcap (simulate on a rig) or --export CMD.csv|.mcap")
-    if on_saturation not in ("warn", "stop"):
-        raise InputError("--on-saturation takes warn or stop")
     target = output if output is not None else export
     assert target is not None
-    _distinct_output(target, params_file)
+    items = reference or ["paper"]
+    _distinct_output(target, params_file, *(Path(r) for r in items if r not in BUILTIN))
     doc = read_params_file(params_file)
     params = doc.params
     config = load_rig(rig) if export is None else None
-    rate = config.sample_rate_hz if config is not None else DEFAULT_SAMPLE_RATE_HZ
-    refs: list[Reference] = []
-    for item in reference or ["paper"]:
-        if item in BUILTIN:
-            refs.extend(builtin(item, params, rate_hz=rate))
-        else:
-            _distinct_output(target, Path(item))
-            name, t, R = read_reference_csv(item, params.outputs)
-            refs.append(Reference(name, t, R, f"from {Path(item).name}"))
+    refs = resolve(items, params, rate_hz=config.sample_rate_hz if config is not None else DEFAULT_SAMPLE_RATE_HZ)
     gains = None if gain is None else tuple(float(g) for g in _csv(gain) or ())
     lim: float | tuple[float, ...] = (limit if limit is not None else
                                       (tuple(config.limit_v) if config is not None else DEFAULT_LIMIT_V))
-    if compensator == "augmented" and not doc.effects and doc.provenance.get("stage") == "diagnose":
-        # diagnose found no effect to add: the augmented model is the classical one
-        typer.echo(f"mbwpipe compensate: note: {params_file.name} carries no diagnosed effect; compensating with the "
-                   "classical Bouc-Wen model", err=True)
-        compensator = "bouc-wen"
-    opts = CompensateOptions(compensator=compensator, loop=loop, limit_v=lim, pinv=pinv,
+    comp, note = classical_if_no_effects(compensator, doc.effects, doc.provenance.get("stage"))
+    if note:
+        typer.echo(f"mbwpipe compensate: note: {params_file.name} {note}", err=True)
+    opts = CompensateOptions(compensator=comp, loop=loop, limit_v=lim, pinv=pinv,
                              linear_gain_um_per_v=gains, effects=doc.effects,
                              stop_on_saturation=on_saturation == "stop")
-    provenance = {"stage": "compensate", "mbwpipe_version": __version__, "params": params_file.name,
-                  "params_sha256": sha256_file(params_file), "references": [r.name for r in refs],
-                  "compensator": compensator, "loop": loop, "baseline": baseline}
+    provenance = {"stage": "compensate", "mbwpipe_version": __version__, **file_provenance(params=params_file),
+                  "references": [r.name for r in refs], "compensator": comp, "loop": loop,
+                  "baseline": baseline}
     if export is not None:
         if len(refs) != 1:
             raise InputError(f"--export takes one reference, got {len(refs)} ({', '.join(r.name for r in refs)})")
         cmd = feedforward(params, refs[0].t, refs[0].R, opts)
         if export.suffix.lower() == ".mcap":
-            exp = Experiment(refs[0].name, cmd.t, cmd.U, cmd.Y_model, kind="command", R=cmd.R,
-                             info=cmd.info | {"n_saturated": cmd.n_saturated, "y": "model prediction"})
-            write_recording(export, Recording(params.inputs, params.outputs, (exp,), source="command",
-                                              provenance=provenance))
+            write_recording(export, command_recording(params, refs[0].name, cmd, provenance))
         else:
             write_command_csv(export, cmd.t, cmd.U, params.inputs)
         sat = f", {cmd.n_saturated} samples clamped to the limits" if cmd.n_saturated else ""
@@ -350,7 +362,7 @@ def compensate(
         return
     assert config is not None and output is not None
     say = _say(quiet)
-    say(f"{len(refs)} references on rig {config.name}, compensator {compensator}, baseline {baseline}")
+    say(f"{len(refs)} references on rig {config.name}, compensator {comp}, baseline {baseline}")
     run = run_log(params, refs, config, opts, baseline=None if baseline == "none" else baseline, seed=seed,
                   provenance=provenance | {"rig": config.name})
     _write_with_rrd(output, rrd, run)
@@ -396,7 +408,8 @@ def scenario(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the scenario (effect, axes, magnitude, noise).")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Recording to write (.mcap), effect withheld.")],
     truth: Annotated[Path, typer.Option("--truth", help="Sealed truth to write (.json), for a scorer only.")],
-    suite: Annotated[str, typer.Option("--suite", help="Protocol suite.")] = "standard",
+    suite: Annotated[str, typer.Option("--suite", help="Protocol suite: paper, standard, multisine or unipolar "
+                                         "(mbwpipe.protocols).")] = "standard",
     rrd: Rrd = None,
     quiet: Quiet = False,
 ) -> None:

@@ -28,7 +28,7 @@ a linear feedforward:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -39,8 +39,12 @@ from .formats.rig import DEFAULT_LIMIT_V
 from .model import BoucWenParams, simulate
 
 FloatArray = NDArray[np.float64]
-COMPENSATORS = ("bouc-wen", "augmented", "linear", "inverse-d")
-LOOPS = ("exact", "previous")
+CompensatorName = Literal["bouc-wen", "augmented", "linear", "inverse-d"]
+LoopName = Literal["exact", "previous"]
+BaselineName = Literal["linear", "inverse-d", "none"]  # compensators that need no hysteresis model, or none
+OnSaturation = Literal["warn", "stop"]
+COMPENSATORS: tuple[str, ...] = get_args(CompensatorName)
+LOOPS: tuple[str, ...] = get_args(LoopName)
 SINGULAR_RCOND = 1e-10
 
 
@@ -434,3 +438,55 @@ def run_log(
                                    R=cmd.R))
     return Recording(params.inputs, params.outputs, tuple(exps), source="simulated", seed=seed,
                      provenance=provenance or {}, rig_config=rig.text)
+
+
+def classical_if_no_effects(compensator: str, effects: tuple[dict[str, Any], ...], stage: str | None
+                            ) -> tuple[str, str | None]:
+    """The compensator to use for a parameter file, and a note when it differs from the one asked for.
+
+    A parameter file written by diagnose with no effect found is the classical model: ``augmented``
+    then compensates with ``bouc-wen``.
+
+    Parameters
+    ----------
+    compensator : str
+        The compensator asked for (:data:`COMPENSATORS`).
+    effects : tuple of dict
+        The parameter file's effects.
+    stage : str or None
+        The stage that wrote the parameter file (its provenance).
+
+    Returns
+    -------
+    (str, str or None)
+        The compensator and a note for the user (None when unchanged).
+    """
+    if compensator == "augmented" and not effects and stage == "diagnose":
+        return "bouc-wen", "carries no diagnosed effect; compensating with the classical Bouc-Wen model"
+    return compensator, None
+
+
+def command_recording(params: BoucWenParams, name: str, cmd: Command, provenance: dict[str, Any]) -> Any:
+    """Commands computed for a real rig as a recording (source ``command``; its ``Y`` is the model's prediction).
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The model the commands were computed with (names of inputs and outputs).
+    name : str
+        The reference's name (the experiment's name).
+    cmd : Command
+        The result of :func:`feedforward`.
+    provenance : dict
+        Stored in the recording.
+
+    Returns
+    -------
+    Recording
+        One experiment with ``U`` the commands (V), ``Y`` the predicted outputs (µm) and ``R`` the reference (µm).
+    """
+    from .formats.recording import Experiment, Recording
+
+    exp = Experiment(name, cmd.t, cmd.U, cmd.Y_model, kind="command", R=cmd.R,
+                     info=cmd.info | {"n_saturated": cmd.n_saturated, "y": "model prediction"})
+    return Recording(params.inputs, params.outputs, (exp,), source="command", provenance=provenance)

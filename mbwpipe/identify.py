@@ -56,10 +56,11 @@ from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 from numba import njit
@@ -69,8 +70,9 @@ from ._arrays import column_ranges
 from ._kernels import path_kernel
 from ._lsq import SOLVERS, LSQResult, parallel_columns
 from .errors import IdentificationError, InputError
+from .formats.params import ParamsFile
 from .formats.recording import Experiment, Recording
-from .model import BoucWenParams, change_units, simulate, simulate_state
+from .model import BoucWenParams, change_units, free_entries, simulate, simulate_state
 from .paths import decimate_path, external_loops
 
 FloatArray = NDArray[np.float64]
@@ -82,8 +84,10 @@ FloatArray = NDArray[np.float64]
 #: or electrode (the coupled output is a scaled copy of the direct one); for
 #: inputs without direct hysteresis (j >= n) A_ij = 0.
 SPLIT_CONVENTION = "proportional: A_ij / D_ij = A_jj / D_jj for i != j (A_ij = 0 where j has no direct transfer)"
-METHODS = ("auto", "staged", "joint")
-INITIAL_STATES = ("auto", "zero", "rest", "fit")
+Method = Literal["auto", "staged", "joint"]
+InitialState = Literal["auto", "zero", "rest", "fit"]
+METHODS: tuple[str, ...] = get_args(Method)
+INITIAL_STATES: tuple[str, ...] = get_args(InitialState)
 NULL_RTOL = 1e-6  # singular value ratio under which a direction counts as undetermined
 TOL = 1e-8  # relative tolerance of the nonlinear fits (cost, step, gradient)
 DECIMATE_STEP = 0.005  # default path step of the fit data, fraction of each input's range
@@ -349,10 +353,7 @@ class _Layout:
 
     @classmethod
     def full(cls, n: int, k: int, n_states: int = 0) -> _Layout:
-        mask = np.ones((4, n, k), dtype=bool)
-        # columns j >= n of B and Gamma multiply the zero padding of h^ (Sec. III)
-        mask[2:, :, n:] = False
-        return cls(n, k, mask, n_states)
+        return cls(n, k, free_entries(n, k), n_states)
 
     @property
     def cells(self) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
@@ -1149,3 +1150,42 @@ def identify(rec: Recording, options: IdentifyOptions | None = None, *,
     if h0_um:
         fit["initial_states_um"] = h0_um
     return IdentifyResult(params=params, fit=fit, identifiability=ident, stages=stages, initial_states=h0_um)
+
+
+def parameter_file(result: IdentifyResult, rec: Recording, options: IdentifyOptions, *,
+                   recording_file: str | os.PathLike[str]) -> ParamsFile:
+    """The identified model with its fit report and provenance, as a parameter file (``mbwpipe.params``).
+
+    Parameters
+    ----------
+    result : IdentifyResult
+        The result of :func:`identify`.
+    rec : Recording
+        The recording it was identified on (after any selection of inputs and outputs).
+    options : IdentifyOptions
+        The options it was identified with.
+    recording_file : path-like
+        The recording's file, named and hashed in the provenance.
+
+    Returns
+    -------
+    ParamsFile
+    """
+    from . import __version__
+    from ._io import sha256_file
+
+    path = Path(recording_file)
+    provenance = {
+        "stage": "identify",
+        "mbwpipe_version": __version__,
+        "recording": path.name,
+        "recording_sha256": sha256_file(path),
+        "recording_source": rec.source,
+        "experiments_used": sorted({e for s in result.stages for e in s.get("experiments", [])}),
+        "options": {"method": options.method, "experiments": options.experiments, "inputs": rec.inputs,
+                    "outputs": rec.outputs, "decimate": options.decimate, "offsets": options.offsets,
+                    "initial_state": options.initial_state, "max_nfev": options.max_nfev,
+                    "max_seconds": options.max_seconds, "solver": options.solver},
+        "stages": result.stages,
+    }
+    return ParamsFile(result.params, fit=result.fit, identifiability=result.identifiability, provenance=provenance)

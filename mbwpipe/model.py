@@ -291,6 +291,26 @@ def simulate_state(params: BoucWenParams, U: ArrayLike, *, h0: ArrayLike | None 
     return H
 
 
+def free_entries(n: int, k: int) -> NDArray[np.bool_]:
+    """Which entries of the stacked (D, A, B, Gamma), shape (4, n, k), are free model parameters.
+
+    Columns j >= n of B and Gamma multiply the zero padding of h^ (paper Sec. III, over-actuated systems):
+    they have no effect and are not parameters.
+
+    Parameters
+    ----------
+    n, k : int
+        Numbers of outputs and inputs.
+
+    Returns
+    -------
+    ndarray of bool, shape (4, n, k)
+    """
+    mask = np.ones((4, n, k), dtype=bool)
+    mask[2:, :, n:] = False
+    return mask
+
+
 def simulate(
     params: BoucWenParams, U: ArrayLike, *, h0: ArrayLike | None = None, out: np.ndarray | None = None
 ) -> FloatArray:

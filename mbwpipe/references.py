@@ -15,7 +15,9 @@ Every reference starts at its value at t = 0 (0 µm for the built-ins).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -183,3 +185,36 @@ def builtin(name: str, params: BoucWenParams, *, rate_hz: float = 1e4) -> list[R
     if name == "paper":
         return triangles(params, rate_hz=rate_hz) + [lissajous(params, rate_hz=rate_hz)]
     raise InputError(f"unknown reference {name!r}: give a CSV file or one of {', '.join(BUILTIN)}")
+
+
+def resolve(items: Sequence[str], params: BoucWenParams, *, rate_hz: float) -> list[Reference]:
+    """References from names of built-in sets (:data:`BUILTIN`) and reference CSV files, in order.
+
+    Parameters
+    ----------
+    items : sequence of str
+        Each a built-in name or the path of a reference CSV (:mod:`mbwpipe.formats.reference`).
+    params : BoucWenParams
+        The model (outputs, and strokes for the built-in amplitudes).
+    rate_hz : float
+        Sample rate of the built-in references, Hz.
+
+    Returns
+    -------
+    list of Reference
+
+    Raises
+    ------
+    InputError, FormatError
+        An unreadable or mismatched CSV file.
+    """
+    from .formats.reference import read_reference_csv
+
+    refs: list[Reference] = []
+    for item in items:
+        if item in BUILTIN:
+            refs.extend(builtin(item, params, rate_hz=rate_hz))
+        else:
+            name, t, R = read_reference_csv(item, params.outputs)
+            refs.append(Reference(name, t, R, f"from {Path(item).name}"))
+    return refs

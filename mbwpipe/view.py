@@ -151,11 +151,12 @@ def diagnosis_series(recording: Recording, params: Any, augmented: Any, effects:
                      ) -> dict[str, dict[str, Any]]:
     """Residuals of the classical and augmented models per experiment, and the segment masks of diagnose."""
     from .augmented import simulate_augmented
-    from .diagnose import _records, _segment_masks
+    from .diagnose.records import records
+    from .diagnose.where import segment_masks
     from .model import simulate
 
     out = {}
-    for r in _records(recording, params):
+    for r in records(recording, params):
         e: Experiment = recording.experiment(r.name)
         model = simulate(params, e.U)
         model_a = simulate_augmented(augmented, effects, e.t, e.U)
@@ -165,7 +166,7 @@ def diagnosis_series(recording: Recording, params: Any, augmented: Any, effects:
         off_a = res_a.mean(axis=0)
         j = r.excited[0] if len(r.excited) == 1 else None
         out[r.name] = {"t": e.t, "residual": res - off, "residual_augmented": res_a - off_a, "measured": e.Y,
-                       "model": model + off, "model_augmented": model_a + off_a, "segments": _segment_masks(r, j)}
+                       "model": model + off, "model_augmented": model_a + off_a, "segments": segment_masks(r, j)}
     return out
 
 

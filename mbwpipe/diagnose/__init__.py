@@ -1,0 +1,181 @@
+"""diagnose: where the sim-to-real gap lies, which unmodelled effect causes it, how far it shrinks.
+
+Given a recording and the identified classical model, in the files of this
+package (one per step of the method):
+
+1. *Where* (:mod:`.where`): the residual r = y - y_model per transfer (output i, excited
+   input j) by segment class (rising, falling, the first ``POST_REVERSAL_S``
+   after a turning point, holds, fast records, positive and negative
+   voltage), by rate and by frequency band, against the noise floor.
+   Classes come from the signals, never from experiment names.
+2. *Which* (:mod:`.candidates`, :mod:`.selection`): each candidate effect of :data:`CANDIDATES` is a small physical
+   augmentation, expressed by regressors that mirror the rig's effect of the
+   same name (:mod:`mbwpipe.effects`): ``creep`` (sum of first-order
+   elements at 0.1 .. 100 s on (D U)_i), ``asymmetry`` (s_i ((D U)_i/s_i)^2),
+   ``dynamics`` (a bending mode per axis; f0 and damping profiled over a
+   grid), ``drift`` (a ramp and a settling per record, record-specific
+   nuisance).  A variable-addition test: the residual is regressed on the
+   candidate's regressors *together with* the sensitivities of the
+   classical model to its own parameters (the Bouc-Wen parameters
+   re-adjust), so no candidate is credited for what a retuned classical
+   model absorbs.  Candidates are compared by leave-one-record-out error
+   (every prediction made without its record); one is accepted when it
+   explains at least ``ACCEPT_FRACTION`` of the residual power above the
+   noise floor; greedy, so a second can follow.  ``none`` when the residual
+   is at the noise floor, ``unexplained`` when a structured residual remains
+   that no candidate explains, ``insufficient excitation`` for a candidate
+   the data cannot test.
+3. *How far* (:mod:`.heldout`): the held-out RMS gap before (classical model re-adjusted
+   without the record) and after (augmented, chosen and fitted without the
+   record), per axis and overall, and the shrinkage 1 - after/before.  With
+   a single record, its later part (``SPLIT_FRACTION``) is held out, the
+   simulation running through the earlier part so that the hysteresis state
+   carries over.
+
+Unknown initial state (:mod:`.records`): the samples before the first turning point of each
+record (the start-up segment, where a real rig's initial hysteresis state is
+unknown) are left out of every fit and score.
+"""
+
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..errors import InputError
+from ..formats.gap import Gap
+from ..formats.params import ParamsFile
+from ..formats.recording import Recording
+from ..model import BoucWenParams
+from .candidates import CANDIDATES, build
+from .heldout import SPLIT_FRACTION, augmented, heldout
+from .records import noise_floor, records
+from .selection import ACCEPT_FRACTION, SECOND_FRACTION, STRUCTURED, select
+from .where import localise
+
+__all__ = ["CANDIDATES", "VERDICTS", "Diagnosis", "augmented_params_file", "diagnose", "noise_floor"]
+
+VERDICTS = ("none", *CANDIDATES, "unexplained")
+CREEP_MIN_S = 30.0  # a record this long (or a hold) can show creep
+ASYMMETRY_SWING = 0.2  # both polarities beyond this fraction of the range test asymmetry
+DRIFT_MIN_S = 10.0  # this much recorded time can show drift
+MIN_RECORD_S = 1.0  # a record where nothing moves is kept only when it lasts longer
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """The diagnosis (``gap``, format ``mbwpipe.gap``) and the augmented model with its effects.
+
+    Parameters
+    ----------
+    gap : Gap
+        What was found, where, and how far the gap shrinks.
+    params : BoucWenParams
+        The classical model re-adjusted together with the chosen effects.
+    effects : tuple of dict
+        The chosen effects as ``[[effects]]`` tables (:mod:`mbwpipe.effects`).
+    """
+
+    gap: Gap
+    params: BoucWenParams
+    effects: tuple[dict[str, Any], ...] = field(default_factory=tuple)
+
+
+def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str], None] | None = None) -> Diagnosis:
+    """Diagnose the gap between ``rec`` and the classical model ``params`` (see the module docstring).
+
+    Parameters
+    ----------
+    rec : Recording
+        The recording, simulated or ingested.
+    params : BoucWenParams
+        The identified classical model, with the recording's inputs and outputs.
+    progress : callable, optional
+        Called with a line of text at each step.
+
+    Returns
+    -------
+    Diagnosis
+
+    Raises
+    ------
+    InputError
+        Parameters for another device, or nothing to diagnose.
+    """
+    say = progress or (lambda _s: None)
+    if (params.inputs, params.outputs) != (rec.inputs, rec.outputs):
+        raise InputError(f"the parameters are for inputs {list(params.inputs)} / outputs {list(params.outputs)}, "
+                         f"the recording has {list(rec.inputs)} / {list(rec.outputs)}")
+    say("classical model on every record")
+    recs = [r for r in records(rec, params) if r.excited or r.t[-1] - r.t[0] > MIN_RECORD_S]
+    if not recs:
+        raise InputError("no record to diagnose: nothing moves and nothing lasts")
+    sigma = noise_floor(recs)
+    say("where: residual by segment, rate and band")
+    where = localise(recs, rec, sigma)
+    # held-out units: records, or the two parts of a single record
+    units: list[tuple[int, np.ndarray]] = []
+    split_note = None
+    if len(recs) == 1:
+        r = recs[0]
+        cut = r.t[0] + (1 - SPLIT_FRACTION) * (r.t[-1] - r.t[0])
+        units = [(0, r.keep & (r.t < cut)), (0, r.keep & (r.t >= cut))]
+        split_note = (f"one record: its last {int(SPLIT_FRACTION * 100)} % is held out, the simulation running "
+                      "through the earlier part so that the hysteresis state carries over")
+    else:
+        units = [(q, r.keep) for q, r in enumerate(recs)]
+    excitation = {
+        "creep": any(r.hold for r in recs) or any(r.t[-1] - r.t[0] >= CREEP_MIN_S for r in recs),
+        "dynamics": any(r.fast for r in recs),
+        "asymmetry": any(r.excited and np.min(r.U) < -ASYMMETRY_SWING * np.ptp(r.U)
+                         and np.max(r.U) > ASYMMETRY_SWING * np.ptp(r.U) for r in recs),
+        "drift": sum(r.t[-1] - r.t[0] for r in recs) >= DRIFT_MIN_S,
+    }
+    say("which: candidate effects, leave-one-record-out")
+    design = build(recs, units, params, sigma)
+    choice = select(design, units, excitation)
+    say("how far: held-out gap before and after")
+    verdict = dict(choice["verdict"])
+    verdict["axes"] = [rec.outputs[i] for i in verdict["axes"]]
+    held = heldout(design, units, recs, rec, choice["chosen"], split_note, sigma)
+    aug_params, effects = augmented(design, units, params, rec, choice["chosen"])
+    gap = Gap(
+        inputs=tuple(rec.inputs), outputs=tuple(rec.outputs), verdict=verdict, candidates=choice["candidates"],
+        where=where, heldout=held,
+        method={
+            "test": "variable addition with the classical model's parameter sensitivities, leave-one-record-out",
+            "accept_fraction": ACCEPT_FRACTION, "second_fraction": SECOND_FRACTION,
+            "structured_excess": STRUCTURED, "start_up": "samples before the first turning point are left out",
+        },
+        augmented={"effects": list(effects),
+                   "note": "the classical parameters re-adjusted together with the chosen effects"},
+    )
+    return Diagnosis(gap=gap, params=aug_params, effects=tuple(effects))
+
+
+def augmented_params_file(result: Diagnosis, *, classical: str, recording: str) -> ParamsFile:
+    """The augmented model of a diagnosis as a parameter file (format ``mbwpipe.params``).
+
+    Drift is a property of a record, not of the device: it is not carried into the model.
+
+    Parameters
+    ----------
+    result : Diagnosis
+        The diagnosis.
+    classical, recording : str
+        Names of the classical parameter file and of the recording, for the provenance.
+
+    Returns
+    -------
+    ParamsFile
+        The re-adjusted Bouc-Wen parameters with the chosen effects.
+    """
+    return ParamsFile(result.params, fit={}, identifiability={},
+                      provenance={"stage": "diagnose", "mbwpipe_version": __version__,
+                                  "classical": classical, "recording": recording},
+                      effects=tuple(e for e in result.effects if e["type"] != "drift"))
