@@ -17,7 +17,24 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
     """Open a temporary file beside ``path``; rename it onto ``path`` on success.
 
     On any exception the temporary file is removed and ``path`` is left as
-    it was, so a failed stage never leaves a half-written output.
+    it was, so a failed stage never leaves a half-written output.  Missing
+    parent directories are made; the file gets mode 0o644.
+
+    Parameters
+    ----------
+    path : path-like
+        The output file.
+
+    Yields
+    ------
+    BinaryIO
+        The temporary file, open for binary writing (flushed and synced
+        before the rename).
+
+    Raises
+    ------
+    IsADirectoryError
+        ``path`` is a directory.
     """
     target = Path(path)
     if target.exists() and target.is_dir():
@@ -39,7 +56,21 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
-    """A temporary path beside ``path`` for writers that take a file name; renamed onto ``path`` on success."""
+    """A temporary path beside ``path`` for writers that take a file name; renamed onto ``path`` on success.
+
+    On any exception the temporary file is removed and ``path`` is left as
+    it was.  Missing parent directories are made; the file gets mode 0o644.
+
+    Parameters
+    ----------
+    path : path-like
+        The output file.
+
+    Yields
+    ------
+    Path
+        The temporary file (it exists, empty) for the writer to overwrite.
+    """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
@@ -54,13 +85,30 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
 
 
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` through :func:`atomic_output`: a failure leaves ``path`` as it was.
+
+    Parameters
+    ----------
+    path : path-like
+        The output file.
+    data : bytes
+        Its whole content.
+    """
     with atomic_output(path) as fh:
         fh.write(data)
 
 
 def write_all_atomic(items: Sequence[tuple[str | os.PathLike[str], bytes]]) -> None:
-    """Write several outputs of one stage: all are written to temporary files first, then renamed, so a
-    failure while writing leaves none of them."""
+    """Write several outputs of one stage: a failure while writing leaves none of them.
+
+    Every output is written to a temporary file beside it (:func:`atomic_output`)
+    and the files are renamed only once all are written.
+
+    Parameters
+    ----------
+    items : sequence of (path-like, bytes)
+        Each output file and its whole content.
+    """
     with contextlib.ExitStack() as stack:
         handles = [(stack.enter_context(atomic_output(path)), data) for path, data in items]
         for fh, data in handles:
@@ -70,7 +118,27 @@ def write_all_atomic(items: Sequence[tuple[str | os.PathLike[str], bytes]]) -> N
 def read_json_document(path: str | os.PathLike[str], format_name: str, supported: int, what: str) -> dict[str, Any]:
     """A versioned JSON file as a dict: it exists, parses, names ``format_name`` and a version up to ``supported``.
 
-    ``what`` names the kind of file in the errors (``"parameter"``, ``"diagnosis"``).
+    Parameters
+    ----------
+    path : path-like
+        The JSON file (UTF-8).
+    format_name : str
+        The value its ``format`` key must have (e.g. ``"mbwpipe.gap"``).
+    supported : int
+        The newest ``version`` this mbwpipe reads.
+    what : str
+        The kind of file, for the errors (``"parameter"``, ``"diagnosis"``).
+
+    Returns
+    -------
+    dict
+        The file's top-level object, unchanged.
+
+    Raises
+    ------
+    FormatError
+        No such file, not UTF-8 JSON, not an object naming ``format_name``,
+        or a missing, invalid or newer version (:func:`check_version`).
     """
     from .errors import FormatError
 
@@ -88,6 +156,18 @@ def read_json_document(path: str | os.PathLike[str], format_name: str, supported
 
 
 def sha256_file(path: str | os.PathLike[str]) -> str:
+    """SHA-256 of a file's bytes, read in 1 MiB chunks.
+
+    Parameters
+    ----------
+    path : path-like
+        The file.
+
+    Returns
+    -------
+    str
+        The digest, 64 lowercase hex digits.
+    """
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
@@ -116,14 +196,47 @@ def file_provenance(**files: str | os.PathLike[str]) -> dict[str, str]:
 
 
 def sha256_bytes(data: bytes) -> str:
+    """SHA-256 of ``data``.
+
+    Parameters
+    ----------
+    data : bytes
+        The bytes to hash.
+
+    Returns
+    -------
+    str
+        The digest, 64 lowercase hex digits.
+    """
     return hashlib.sha256(data).hexdigest()
 
 
 def to_json(obj: object, *, indent: int = 2) -> str:
     """JSON text with objects indented and lists of numbers/strings on one line.
 
-    Deterministic (key order kept, floats as ``repr``), no NaN or infinity
-    (raises ``ValueError``), ends with a newline.
+    Deterministic (key order kept, floats as ``repr``), not ASCII-escaped,
+    ends with a newline.  A list of such flat lists (a matrix) has one row
+    per line.
+
+    Parameters
+    ----------
+    obj : object
+        Dicts (keys written with ``str``), lists, tuples, strings, numbers,
+        booleans and None.
+    indent : int, optional
+        Spaces per nesting level.
+
+    Returns
+    -------
+    str
+        The JSON text.
+
+    Raises
+    ------
+    ValueError
+        A NaN or infinite float in ``obj``.
+    TypeError
+        A value JSON cannot represent (e.g. a numpy array).
     """
 
     def enc(o: object, level: int) -> str:
@@ -150,7 +263,27 @@ def to_json(obj: object, *, indent: int = 2) -> str:
 def check_version(origin: object, what: str, version: object, supported: int) -> int:
     """Validate an integer format version: an error names the file, the format and both versions.
 
-    Raises :class:`mbwpipe.errors.FormatError` for a missing, invalid or newer version.
+    Parameters
+    ----------
+    origin : object
+        What the errors name as the source, usually the file's path.
+    what : str
+        The kind of file, for the errors (``"parameter"``, ``"recording"``).
+    version : object
+        The version as read from the file (None when it has none).
+    supported : int
+        The newest version this mbwpipe reads.
+
+    Returns
+    -------
+    int
+        The version.
+
+    Raises
+    ------
+    FormatError
+        A missing or unreadable version, one that is not a whole number >= 1
+        (booleans and fractional floats included), or one newer than ``supported``.
     """
     from . import __version__
     from .errors import FormatError

@@ -39,16 +39,6 @@ MODULES = sorted([mbwpipe.__name__] + [m.name for m in pkgutil.walk_packages(mbw
 # fails for an entry that passes, so the list can only shrink.  Do not add
 # to it.
 ALLOWED = {
-    # mbwpipe/_io.py
-    ("mbwpipe._io", "atomic_output"),
-    ("mbwpipe._io", "atomic_path"),
-    ("mbwpipe._io", "check_version"),
-    ("mbwpipe._io", "read_json_document"),
-    ("mbwpipe._io", "sha256_bytes"),
-    ("mbwpipe._io", "sha256_file"),
-    ("mbwpipe._io", "to_json"),
-    ("mbwpipe._io", "write_all_atomic"),
-    ("mbwpipe._io", "write_bytes_atomic"),
     # mbwpipe/blind.py
     ("mbwpipe.blind", "blind"),
     ("mbwpipe.blind", "expected_verdict"),
