@@ -22,13 +22,49 @@ from .formats.blind import BlindResult
 
 
 def expected_verdict(effect: str) -> str:
+    """The right verdict for a scenario's true effect: ``unexplained`` for an open-set effect, else the effect.
+
+    Parameters
+    ----------
+    effect : str
+        The truth's effect: ``none``, a library effect or an open-set one (``play``).
+
+    Returns
+    -------
+    str
+        The verdict a right diagnosis gives.
+    """
     from .scenario import OPEN_SET
 
     return "unexplained" if effect in OPEN_SET else effect
 
 
 def run_trial(seed: int, suite: str = "standard") -> dict[str, Any]:
-    """One blind trial: the diagnoser sees only the recording; the truth is compared afterwards."""
+    """One blind trial: the diagnoser sees only the recording; the truth is compared afterwards.
+
+    Parameters
+    ----------
+    seed : int
+        The scenario's seed (:func:`mbwpipe.scenario.draw`), >= 0.
+    suite : str, optional
+        The protocol suite the scenario is recorded with.
+
+    Returns
+    -------
+    dict
+        ``seed``; ``truth`` (``effect``, ``axes``, ``magnitude``); ``verdict``
+        (``effect``, ``effects``, ``axes``); ``right`` (the verdict's effect
+        is :func:`expected_verdict` of the truth's); and
+        ``heldout_shrinkage_truth_axes``, the mean held-out shrinkage over
+        the truth's axes (None when it has none).
+
+    Raises
+    ------
+    InputError
+        A negative seed or an unknown suite.
+    IdentificationError
+        The classical model cannot be identified from the recording.
+    """
     from .diagnose import diagnose
     from .identify import identify
     from .scenario import draw, record
@@ -53,7 +89,25 @@ def run_trial(seed: int, suite: str = "standard") -> dict[str, Any]:
 
 
 def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Confusion matrix, accuracy, false alarms on none, shrinkage, smallest effects detected."""
+    """Confusion matrix, accuracy, false alarms on none, shrinkage, smallest effects detected.
+
+    Parameters
+    ----------
+    trials : sequence of dict
+        Trials as :func:`run_trial` returns them.
+
+    Returns
+    -------
+    dict
+        ``trials`` (their number); ``accuracy`` (share right); ``false_alarms_on_none``
+        (share of the ``none`` scenarios with another verdict) and ``n_none``;
+        ``per_effect`` (trials and right ones per true effect); ``confusion``
+        (true effect -> verdict -> count); ``heldout_shrinkage`` (median,
+        quartiles and values over the trials of a library effect); and
+        ``smallest_detected`` (per effect diagnosed right at least once, the
+        smallest magnitude so diagnosed: key, value, seed).  The shares are None
+        when there is nothing to divide by.
+    """
     from .diagnose import VERDICTS
     from .scenario import CHOICES
 
@@ -92,7 +146,34 @@ def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 def blind(trials: int, *, start: int = 0, jobs: int = 0, suite: str = "standard",
           progress: Callable[[str], None] | None = None) -> BlindResult:
-    """Run ``trials`` blind trials with seeds start, start+1, ... on ``jobs`` processes (0: all cores)."""
+    """Run ``trials`` blind trials with seeds start, start+1, ... on ``jobs`` processes (0: all cores).
+
+    Parameters
+    ----------
+    trials : int
+        Number of scenarios, >= 1.
+    start : int, optional
+        Seed of the first scenario, >= 0.
+    jobs : int, optional
+        Worker processes (spawned); 0 for one per core.  With one worker or
+        one trial, the trials run in this process.
+    suite : str, optional
+        The protocol suite every scenario is recorded with.
+    progress : callable, optional
+        Called with one line per finished trial (true effect -> verdict).
+
+    Returns
+    -------
+    BlindResult
+        The score (:func:`score`) and every trial, in seed order.
+
+    Raises
+    ------
+    InputError
+        ``trials`` < 1, ``jobs`` < 0 or ``start`` < 0, or an unknown suite.
+    IdentificationError
+        A scenario whose classical model cannot be identified.
+    """
     if trials < 1 or jobs < 0 or start < 0:
         raise InputError(f"blind needs trials >= 1, jobs >= 0 and start >= 0, got {trials}, {jobs}, {start}")
     seeds = list(range(start, start + trials))

@@ -39,11 +39,6 @@ MODULES = sorted([mbwpipe.__name__] + [m.name for m in pkgutil.walk_packages(mbw
 # fails for an entry that passes, so the list can only shrink.  Do not add
 # to it.
 ALLOWED = {
-    # mbwpipe/blind.py
-    ("mbwpipe.blind", "blind"),
-    ("mbwpipe.blind", "expected_verdict"),
-    ("mbwpipe.blind", "run_trial"),
-    ("mbwpipe.blind", "score"),
     # mbwpipe/cli.py (typer shows a command's docstring as its --help text)
     ("mbwpipe.cli", "blind"),
     ("mbwpipe.cli", "characterize"),
