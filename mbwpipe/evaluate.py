@@ -56,7 +56,19 @@ PAPER_SOURCE = "Habineza, Rakotondrabe, Le Gorrec, IEEE TCST 2015, Table I"
 
 @dataclass(frozen=True)
 class LoopStats:
-    """Binned branches of a loop y(x)."""
+    """Binned branches of a loop y(x).
+
+    Parameters
+    ----------
+    gap : float or None
+        Largest gap between the ascending and descending branches, in the
+        unit of y (µm); None without a reversal or where no bin holds both.
+    range : float
+        Max - min of the binned branches, in the unit of y (µm); the raw
+        range of y without a reversal.
+    n_reversals : int
+        Number of turning points of x.
+    """
 
     gap: float | None  # max |ascending - descending|, unit of y (None: no reversal)
     range: float  # max - min of the binned branches, unit of y
@@ -64,7 +76,27 @@ class LoopStats:
 
 
 def loop_stats(x: FloatArray, y: FloatArray, *, n_bins: int = N_BINS) -> LoopStats:
-    """Branch gap and range of the loop ``y(x)`` (see the module docstring)."""
+    """Branch gap and range of the loop ``y(x)`` (see the module docstring).
+
+    Turning points are reversals of x by more than 2 % of its range; the
+    samples before the first one (the virgin rise) are left out.  The
+    branches are binned with a common straight line removed from y, which
+    leaves their gap unchanged.
+
+    Parameters
+    ----------
+    x : array_like, shape (N,)
+        The abscissa: an input, V, or a reference, µm.
+    y : array_like, shape (N,)
+        The output, µm.
+    n_bins : int, optional
+        Number of bins over the range of x.
+
+    Returns
+    -------
+    LoopStats
+        The gap, range and number of reversals.
+    """
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     span = float(np.ptp(x))

@@ -54,10 +54,6 @@ ALLOWED = {
     ("mbwpipe.diagnose", "Diagnosis"),
     ("mbwpipe.diagnose", "diagnose"),
     ("mbwpipe.diagnose", "noise_floor"),
-    # mbwpipe/evaluate.py
-    ("mbwpipe.evaluate", "LoopStats"),
-    ("mbwpipe.evaluate", "loop_stats"),
-    # mbwpipe/formats/gap.py
     # mbwpipe/identify.py
     ("mbwpipe.identify", "IdentifyResult"),
     ("mbwpipe.identify", "fit_quality"),
