@@ -160,7 +160,27 @@ class IdentifyOptions:
 
 @dataclass(frozen=True)
 class IdentifyResult:
-    """Identified parameters and their diagnostics (all JSON-serialisable but ``params``)."""
+    """Identified parameters and their diagnostics (all JSON-serialisable but ``params``).
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The identified model, inputs in V and outputs in µm.
+    fit : dict
+        :func:`fit_quality` on the experiments used, with ``parameter_errors``
+        (standard errors, D-A correlations), the warnings of the fit and,
+        when states were set, ``initial_states_um``.
+    identifiability : dict
+        Rank, condition and undetermined directions of the fit, the
+        ``method`` run (staged, joint or staged+joint) and the
+        ``split_convention``.
+    stages : list of dict
+        One entry per stage (data preparation, then each fit), as written
+        to the parameter file's provenance.
+    initial_states : dict
+        Per experiment name, the state h at its first sample, µm (n values);
+        empty when every record starts from h = 0.
+    """
 
     params: BoucWenParams
     fit: dict[str, Any]
@@ -1006,8 +1026,38 @@ def fit_quality(params: BoucWenParams, rec: Recording, *, offsets: bool = True,
     move U_j alone: pooled RMS in µm, in % of the output's range, and the
     variance explained.  ``direct_transfers`` names the direct transfers
     (output i with input i, by index: the names may differ).  ``warnings``
-    flags direct transfers the static
-    model explains poorly (less than :data:`EXPLAINED_WARN`).
+    flags direct transfers the static model explains poorly (less than
+    :data:`EXPLAINED_WARN`).
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The model, inputs in V and outputs in µm.
+    rec : Recording
+        The experiments to compare it with.
+    offsets : bool, optional
+        Remove the mean residual of each experiment and output (a sensor
+        offset) before the RMS; it is reported as ``offset_um``.
+    experiments : sequence of str, optional
+        Names of the experiments to use (default all).
+    initial_states : dict, optional
+        Per experiment name, the state h at its first sample, µm (n values);
+        zero for the others.
+
+    Returns
+    -------
+    dict
+        ``transfers`` (``"<output><-<input>"`` -> ``rms_um``, ``range_um``,
+        ``rms_pct``, ``explained``), ``direct_transfers``, ``experiments``
+        (name -> output -> ``rms_um``, ``range_um``, ``rms_pct``,
+        ``explained``, ``offset_um``), ``offsets_removed``,
+        ``worst_transfer_rms_pct`` (None without a one-input experiment) and
+        ``warnings``.
+
+    Raises
+    ------
+    InputError
+        Inputs the model cannot take (see :func:`mbwpipe.model.simulate`).
     """
     per_exp: dict[str, Any] = {}
     transfers: dict[str, dict[str, list[float]]] = {}

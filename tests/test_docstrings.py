@@ -54,9 +54,6 @@ ALLOWED = {
     ("mbwpipe.diagnose", "Diagnosis"),
     ("mbwpipe.diagnose", "diagnose"),
     ("mbwpipe.diagnose", "noise_floor"),
-    # mbwpipe/identify.py
-    ("mbwpipe.identify", "IdentifyResult"),
-    ("mbwpipe.identify", "fit_quality"),
     # mbwpipe/scenario.py
     ("mbwpipe.scenario", "Scenario"),
     ("mbwpipe.scenario", "draw"),
