@@ -42,6 +42,23 @@ RANGES: dict[str, tuple[str, float, float]] = {
 
 @dataclass(frozen=True)
 class Scenario:
+    """A blind-test scenario: a perturbed rig and the effect (if any) it hides.
+
+    Parameters
+    ----------
+    seed : int
+        The seed it was drawn from (also the seed of the rig's noise).
+    effect : str
+        ``none``, a library effect (:data:`LIBRARY`) or an open-set one (:data:`OPEN_SET`).
+    axes : tuple of str
+        The outputs the effect acts on, in the rig's order (empty for ``none``).
+    magnitude : dict
+        The drawn magnitude, one key of :data:`RANGES` in the effect's units
+        (empty for ``none``).
+    rig_text : str
+        The rig file (TOML): the perturbed model and the effect's table.
+    """
+
     seed: int
     effect: str
     axes: tuple[str, ...]
@@ -71,7 +88,34 @@ def _perturbed(text: str, rng: np.random.Generator, rel: float) -> str:
 
 def draw(seed: int, *, base: str = "pt230_94_noise", perturb: float = 0.03,
          choices: tuple[str, ...] = CHOICES) -> Scenario:
-    """The scenario of ``seed``: which effect (or none), on which axes, how strong."""
+    """The scenario of ``seed``: which effect (or none), on which axes, how strong.
+
+    Parameters
+    ----------
+    seed : int
+        The scenario's seed, >= 0; the same seed gives the same scenario.
+    base : str, optional
+        The rig the scenario starts from (built-in name or rig file).
+    perturb : float, optional
+        Relative standard deviation of the Gaussian perturbation of each
+        entry of D, A, B and Gamma.
+    choices : tuple of str, optional
+        The effects drawn from, with equal chances: ``none`` or keys of
+        :data:`RANGES`.
+
+    Returns
+    -------
+    Scenario
+        The effect on a random non-empty set of axes, its magnitude
+        log-uniform over :data:`RANGES`.
+
+    Raises
+    ------
+    InputError
+        A negative seed.
+    FormatError
+        A ``base`` that is no rig (:func:`mbwpipe.formats.rig.load_rig`).
+    """
     if int(seed) < 0:
         raise InputError(f"seed must be >= 0, got {seed}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5CE7A210]))
@@ -94,7 +138,27 @@ def draw(seed: int, *, base: str = "pt230_94_noise", perturb: float = 0.03,
 
 
 def record(scenario: Scenario, *, suite: str = "standard") -> Recording:
-    """The recording of a scenario, with the effect withheld (no rig file, provenance without it)."""
+    """The recording of a scenario, with the effect withheld (no rig file, provenance without it).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario to record (noise seeded by its seed).
+    suite : str, optional
+        The protocol suite (:mod:`mbwpipe.protocols`).
+
+    Returns
+    -------
+    Recording
+        The simulated recording, ``rig_config`` empty.
+
+    Raises
+    ------
+    InputError
+        An unknown suite, or an effect table the effects refuse.
+    FormatError
+        A ``rig_text`` that is no valid rig.
+    """
     rec = characterize(parse_rig(scenario.rig_text), suite=suite, seed=scenario.seed)
     return Recording(rec.inputs, rec.outputs, rec.experiments, source="simulated", seed=scenario.seed,
                      provenance={"stage": "scenario", "mbwpipe_version": __version__, "suite": suite,

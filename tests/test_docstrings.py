@@ -54,10 +54,6 @@ ALLOWED = {
     ("mbwpipe.diagnose", "Diagnosis"),
     ("mbwpipe.diagnose", "diagnose"),
     ("mbwpipe.diagnose", "noise_floor"),
-    # mbwpipe/scenario.py
-    ("mbwpipe.scenario", "Scenario"),
-    ("mbwpipe.scenario", "draw"),
-    ("mbwpipe.scenario", "record"),
     # mbwpipe/view.py
     ("mbwpipe.view", "build_rrd"),
     ("mbwpipe.view", "diagnosis_series"),
