@@ -64,7 +64,28 @@ def _series(rec: Any, path: str, t: FloatArray, values: FloatArray, names: Seque
 
 def build_rrd(path: str | os.PathLike[str], recording: Recording, *, name: str = "recording",
               diagnosis: dict[str, Any] | None = None) -> dict[str, list[str]]:
-    """Write ``recording`` (and optionally a diagnosis' series) to an .rrd at ``path``; returns the views made."""
+    """Write ``recording`` (and optionally a diagnosis' series) to an .rrd at ``path``; returns the views made.
+
+    The entities and the blueprint are those of the module docstring.  The
+    file is written in place (:func:`write_rrd` writes it atomically).
+
+    Parameters
+    ----------
+    path : path-like
+        The .rrd file to write.
+    recording : Recording
+        A recording or run log: inputs in V, outputs in µm, time in s.
+    name : str, optional
+        The recording id of the rerun stream.
+    diagnosis : dict, optional
+        Per experiment name, its series as :func:`diagnosis_series` returns them.
+
+    Returns
+    -------
+    dict
+        Per tab (``loops``, ``signals``, ``runs``, ``scans``, ``diagnosis``),
+        the names of its views; an empty list for a tab not shown.
+    """
     import rerun as rr
     import rerun.blueprint as rrb
 
@@ -149,7 +170,33 @@ def build_rrd(path: str | os.PathLike[str], recording: Recording, *, name: str =
 
 def diagnosis_series(recording: Recording, params: Any, augmented: Any, effects: Sequence[dict[str, Any]]
                      ) -> dict[str, dict[str, Any]]:
-    """Residuals of the classical and augmented models per experiment, and the segment masks of diagnose."""
+    """Residuals of the classical and augmented models per experiment, and the segment masks of diagnose.
+
+    Parameters
+    ----------
+    recording : Recording
+        The diagnosed recording.
+    params : BoucWenParams
+        The classical model.
+    augmented : BoucWenParams
+        The Bouc-Wen core of the augmented model (``params`` when there is none).
+    effects : sequence of dict
+        The augmented model's effect tables (empty for none).
+
+    Returns
+    -------
+    dict
+        Per experiment name: ``t`` (N,) s; ``measured`` (N, n) µm;
+        ``residual`` and ``residual_augmented`` (N, n) µm, measured minus
+        model with their mean removed; ``model`` and ``model_augmented``
+        (N, n) µm, shifted by that mean; ``segments``, segment class -> (N,)
+        boolean mask.
+
+    Raises
+    ------
+    InputError
+        Inputs the models cannot take, or an effect table the effects refuse.
+    """
     from .augmented import simulate_augmented
     from .diagnose import _records, _segment_masks
     from .model import simulate
@@ -171,7 +218,24 @@ def diagnosis_series(recording: Recording, params: Any, augmented: Any, effects:
 
 def write_rrd(path: str | os.PathLike[str], recording: Recording, *, name: str = "recording",
               diagnosis: dict[str, Any] | None = None) -> dict[str, list[str]]:
-    """:func:`build_rrd` to a temporary file renamed onto ``path``: a failure leaves nothing."""
+    """:func:`build_rrd` to a temporary file renamed onto ``path``: a failure leaves nothing.
+
+    Parameters
+    ----------
+    path : path-like
+        The .rrd file to write.
+    recording : Recording
+        A recording or run log: inputs in V, outputs in µm, time in s.
+    name : str, optional
+        The recording id of the rerun stream.
+    diagnosis : dict, optional
+        Per experiment name, its series as :func:`diagnosis_series` returns them.
+
+    Returns
+    -------
+    dict
+        As :func:`build_rrd`: per tab, the names of its views.
+    """
     from ._io import atomic_path
 
     with atomic_path(path) as tmp:

@@ -54,10 +54,6 @@ ALLOWED = {
     ("mbwpipe.diagnose", "Diagnosis"),
     ("mbwpipe.diagnose", "diagnose"),
     ("mbwpipe.diagnose", "noise_floor"),
-    # mbwpipe/view.py
-    ("mbwpipe.view", "build_rrd"),
-    ("mbwpipe.view", "diagnosis_series"),
-    ("mbwpipe.view", "write_rrd"),
 }
 
 PARAMETER_SECTIONS = ("Parameters", "Other Parameters")
