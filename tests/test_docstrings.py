@@ -17,6 +17,12 @@ name), and check that
 Methods are those defined in the class body (functions, static and class
 methods, properties, cached properties); inherited ones are checked where
 they are defined.
+
+Typer commands (the functions registered on a module's ``typer.Typer``
+app, its callback included) are checked apart: typer shows a command's
+docstring as its ``--help`` text, so the docstring is a one-line help
+without numpydoc sections, and each parameter is documented by the
+``help=`` of its ``typer.Option``/``typer.Argument``.
 """
 
 from __future__ import annotations
@@ -27,8 +33,12 @@ import importlib
 import inspect
 import pkgutil
 import re
+import typing
+from typing import Annotated
 
 import pytest
+import typer
+from typer.models import ArgumentInfo, OptionInfo
 
 import mbwpipe
 
@@ -39,17 +49,6 @@ MODULES = sorted([mbwpipe.__name__] + [m.name for m in pkgutil.walk_packages(mbw
 # fails for an entry that passes, so the list can only shrink.  Do not add
 # to it.
 ALLOWED = {
-    # mbwpipe/cli.py (typer shows a command's docstring as its --help text)
-    ("mbwpipe.cli", "blind"),
-    ("mbwpipe.cli", "characterize"),
-    ("mbwpipe.cli", "compensate"),
-    ("mbwpipe.cli", "diagnose"),
-    ("mbwpipe.cli", "evaluate"),
-    ("mbwpipe.cli", "identify"),
-    ("mbwpipe.cli", "ingest"),
-    ("mbwpipe.cli", "main"),
-    ("mbwpipe.cli", "scenario"),
-    ("mbwpipe.cli", "view"),
     # mbwpipe/diagnose.py
     ("mbwpipe.diagnose", "Diagnosis"),
     ("mbwpipe.diagnose", "diagnose"),
@@ -183,15 +182,70 @@ def problems(obj) -> list[str]:
     return out
 
 
+def typer_commands(app: typer.Typer) -> list[tuple[str, object]]:
+    """(name, function) of what ``app`` registered: its callback, its commands, those of its sub-apps."""
+    found = []
+    if app.registered_callback is not None and callable(app.registered_callback.callback):
+        found.append((app.registered_callback.callback.__name__, app.registered_callback.callback))
+    found += [(c.name or c.callback.__name__, c.callback) for c in app.registered_commands if callable(c.callback)]
+    for group in app.registered_groups:
+        if callable(group.callback):  # typer's unset default (a DefaultPlaceholder) is not callable
+            found.append((group.callback.__name__, group.callback))
+        if group.typer_instance is not None:
+            found += typer_commands(group.typer_instance)
+    return found
+
+
+def _module_commands(module) -> list[tuple[str, object]]:
+    """The typer commands of the apps in ``module``'s namespace."""
+    return [c for obj in vars(module).values() if isinstance(obj, typer.Typer) for c in typer_commands(obj)]
+
+
+def typer_problems(fn) -> list[str]:
+    """What is wrong with the help of the typer command ``fn`` (empty: nothing)."""
+    out = []
+    doc = inspect.getdoc(fn)
+    if not doc or not doc.strip():
+        out.append("no docstring (its --help text)")
+    else:
+        if "\n" in doc.split("\n\n")[0]:
+            out.append("the docstring's summary (its help in the command list) is not one line")
+        if sections(doc):
+            out.append(f"numpydoc sections in the --help text: {', '.join(sections(doc))}")
+    hints = typing.get_type_hints(inspect.unwrap(fn), include_extras=True)
+    for name, param in inspect.signature(fn).parameters.items():
+        if inspect.isclass(hints.get(name)) and issubclass(hints[name], typer.Context):
+            continue  # typer passes the context: no command-line parameter
+        infos = [m for m in getattr(hints.get(name), "__metadata__", ()) if isinstance(m, (OptionInfo, ArgumentInfo))]
+        if isinstance(param.default, (OptionInfo, ArgumentInfo)):  # the older ``x: int = typer.Option(...)``
+            infos.append(param.default)
+        if not any(info.help and info.help.strip() for info in infos):
+            out.append(f"parameter without a help text: {name}")
+    return out
+
+
 def _report(module_name: str) -> dict[str, list[str]]:
     module = importlib.import_module(module_name)
-    return {name: p for name, obj in public_members(module) if (p := problems(obj))}
+    commands = [fn for _, fn in _module_commands(module)]  # checked by test_typer_commands_have_help
+    return {name: p for name, obj in public_members(module)
+            if not any(obj is fn for fn in commands) and (p := problems(obj))}
 
 
 @pytest.mark.parametrize("module_name", MODULES)
 def test_docstrings(module_name):
     found = {name: p for name, p in _report(module_name).items() if (module_name, name) not in ALLOWED}
     assert not found, f"{module_name}: " + "; ".join(f"{name}: {', '.join(p)}" for name, p in sorted(found.items()))
+
+
+def test_typer_commands_have_help():
+    import mbwpipe.cli
+
+    commands = [(m, name, fn) for m in MODULES for name, fn in _module_commands(importlib.import_module(m))]
+    cli_commands = {fn for _, fn in typer_commands(mbwpipe.cli.app)}
+    assert cli_commands, "no command found on mbwpipe.cli.app: the walk is broken"
+    assert cli_commands <= {fn for _, _, fn in commands}
+    found = {(m, name): p for m, name, fn in commands if (p := typer_problems(fn))}
+    assert not found, "; ".join(f"{m} {name}: {', '.join(p)}" for (m, name), p in sorted(found.items()))
 
 
 def test_allow_list_only_holds_what_still_fails():
@@ -240,6 +294,48 @@ def test_the_checker_sees_what_is_missing():
     assert problems(Fields) == ["no docstring"]
     Fields.__doc__ = "Summary.\n\nAttributes\n----------\nx : int\n"
     assert problems(Fields) == ["parameters not documented: y"]
+
+
+_Flag = Annotated[bool, typer.Option("--flag", help="")]  # a shared alias with an empty help (module level:
+# the annotations are strings that get_type_hints resolves in the module's namespace)
+
+
+def test_the_typer_checker_sees_what_is_missing():
+    app = typer.Typer()
+
+    @app.callback()
+    def root(v: Annotated[bool, typer.Option("--v", help="Print the version.")] = False) -> None:
+        """The root."""
+
+    @app.command()
+    def run(
+        path: Annotated[str, typer.Argument(help="A file.")],
+        bare: int = 0,
+        old: int = typer.Option(0, help="The old style."),
+        flag: _Flag = False,
+        nohelp: Annotated[int, typer.Option("--nohelp")] = 0,
+    ) -> None:
+        """Run.
+
+        Parameters
+        ----------
+        bare : int
+        """
+
+    @app.command()
+    def quiet(ctx: typer.Context) -> None:
+        pass
+
+    sub = typer.Typer()
+    sub.command(name="again")(quiet)
+    app.add_typer(sub, name="sub")
+    app.add_typer(typer.Typer(), name="other", callback=root)
+    assert [name for name, _ in typer_commands(app)] == ["root", "run", "quiet", "again", "root"]
+    assert typer_problems(root) == []
+    assert typer_problems(run) == ["numpydoc sections in the --help text: Parameters",
+                                   "parameter without a help text: bare", "parameter without a help text: flag",
+                                   "parameter without a help text: nohelp"]
+    assert typer_problems(quiet) == ["no docstring (its --help text)"]
 
 
 def test_the_walk_finds_methods_and_properties():
