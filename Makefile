@@ -9,7 +9,7 @@ export MBWPIPE_CACHE_DIR ?= $(CURDIR)/.cache/mbwpipe
 SOURCES := $(shell find mbwpipe -name '*.py' -o -name '*.toml')
 
 .DEFAULT_GOAL := all
-.PHONY: all install test bench measured check clean clean-recordings
+.PHONY: all install test test-fast bench measured check clean clean-recordings
 
 all: paper blind
 
@@ -23,6 +23,10 @@ install: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# the same without the end-to-end runs marked slow (a quick check while editing)
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench.py

@@ -87,3 +87,39 @@ def rect_rig(n: int, k: int, *, seed: int = 1, noise: float = 0.0):
     names_in = ["a", "b", "c", "d"][:k]
     names_out = ["p", "q", "r", "s"][:n]
     return parse_rig(rig_text(D, A, B, G, inputs=names_in, outputs=names_out, noise=noise, name=f"rect{n}x{k}"))
+
+
+@pytest.fixture(scope="session")
+def realistic_rig():
+    return load_rig("pt230_94")
+
+
+@pytest.fixture(scope="session")
+def realistic_rec(realistic_rig):
+    """The realistic rig (creep, dynamics, asymmetry, drift) on the standard suite."""
+    return characterize(realistic_rig, suite="standard")
+
+
+@pytest.fixture(scope="session")
+def realistic_fit(realistic_rec):
+    return identify(realistic_rec)
+
+
+@pytest.fixture(scope="session")
+def scenario4_chain(tmp_path_factory):
+    """The command-line chain scenario -> identify -> diagnose on blind scenario 4 (creep), run once a session.
+
+    Returns the folder and the diagnose command's result; the files are r.mcap, t.json (truth), p.json,
+    gap.json, gap.md and aug.json.
+    """
+    from typer.testing import CliRunner
+
+    from mbwpipe.cli import app
+
+    d = tmp_path_factory.mktemp("scenario4")
+    run = lambda *a: CliRunner().invoke(app, [str(x) for x in a])
+    assert run("scenario", "--seed", 4, "-o", d / "r.mcap", "--truth", d / "t.json", "-q").exit_code == 0
+    assert run("identify", d / "r.mcap", "-o", d / "p.json", "-q").exit_code == 0
+    res = run("diagnose", d / "r.mcap", "--params", d / "p.json", "-o", d / "gap.json", "--report", d / "gap.md",
+              "--augmented", d / "aug.json", "-q")
+    return d, res

@@ -17,7 +17,7 @@ from mbwpipe.characterize import characterize
 from mbwpipe.cli import app
 from mbwpipe.diagnose import VERDICTS, diagnose
 from mbwpipe.errors import InputError
-from mbwpipe.formats.gap import gap_document
+from mbwpipe.formats.gap import gap_document, read_gap
 from mbwpipe.formats.params import read_params_file
 from mbwpipe.formats.recording import Recording
 from mbwpipe.formats.rig import load_rig, parse_rig
@@ -35,6 +35,7 @@ def diagnosed(seed):
     return sc, rec, params, diagnose(rec, params)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 4, 6, 0, 2, 11])  # none, creep, dynamics, asymmetry, drift, play
 def test_verdicts_on_scenarios(seed):
     sc, _, _, d = diagnosed(seed)
@@ -165,19 +166,18 @@ def test_blind_result_is_byte_reproducible_and_reads_back(tmp_path):
     assert read_blind(tmp_path / "a.json") == a
 
 
-def test_cli_diagnose_and_blind(tmp_path):
+@pytest.mark.slow
+def test_cli_diagnose_and_blind(tmp_path, scenario4_chain):
     runner = CliRunner()
     run = lambda *a: runner.invoke(app, [str(x) for x in a])
-    assert run("scenario", "--seed", 4, "-o", tmp_path / "r.mcap", "--truth", tmp_path / "t.json", "-q").exit_code == 0
-    assert run("identify", tmp_path / "r.mcap", "-o", tmp_path / "p.json", "-q").exit_code == 0
-    res = run("diagnose", tmp_path / "r.mcap", "--params", tmp_path / "p.json", "-o", tmp_path / "gap.json",
-              "--report", tmp_path / "gap.md", "--augmented", tmp_path / "aug.json", "-q")
+    d, res = scenario4_chain
     assert res.exit_code == 0, res.output
     assert "verdict creep" in res.stdout
-    aug = read_params_file(tmp_path / "aug.json")
+    aug = read_params_file(d / "aug.json")
     assert aug.effects[0]["type"] == "creep"
-    assert "# mbwpipe diagnosis" in (tmp_path / "gap.md").read_text()
-    bad = run("diagnose", tmp_path / "r.mcap", "--params", tmp_path / "r.mcap", "-o", tmp_path / "g2.json")
+    assert "# mbwpipe diagnosis" in (d / "gap.md").read_text()
+    assert read_gap(d / "gap.json").provenance["params"] == "p.json"
+    bad = run("diagnose", d / "r.mcap", "--params", d / "r.mcap", "-o", tmp_path / "g2.json")
     assert bad.exit_code != 0 and "Traceback" not in bad.output and not (tmp_path / "g2.json").exists()
     res = run("blind", "--trials", 2, "--jobs", 1, "-o", tmp_path / "b.json", "--report", tmp_path / "b.md", "-q")
     assert res.exit_code == 0, res.output
@@ -185,14 +185,13 @@ def test_cli_diagnose_and_blind(tmp_path):
     assert b["score"]["trials"] == 2 and "Confusion matrix" in (tmp_path / "b.md").read_text()
 
 
-def test_augmented_compensator_beats_the_classical_on_the_realistic_rig():
+@pytest.mark.slow
+def test_augmented_compensator_beats_the_classical_on_the_realistic_rig(realistic_rig, realistic_rec, realistic_fit):
     from mbwpipe.compensate import CompensateOptions, run_log
     from mbwpipe.evaluate import evaluate
     from mbwpipe.references import builtin
 
-    rig = load_rig("pt230_94")
-    rec = characterize(rig, suite="standard")
-    params = identify(rec).params
+    rig, rec, params = realistic_rig, realistic_rec, realistic_fit.params
     d = diagnose(rec, params)
     assert {e["type"] for e in d.effects} & {"creep", "asymmetry"}
     refs = builtin("paper", params)

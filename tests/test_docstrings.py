@@ -50,9 +50,6 @@ MODULES = sorted([mbwpipe.__name__] + [m.name for m in pkgutil.walk_packages(mbw
 # to it.
 ALLOWED = {
     # mbwpipe/diagnose.py
-    ("mbwpipe.diagnose", "Diagnosis"),
-    ("mbwpipe.diagnose", "diagnose"),
-    ("mbwpipe.diagnose", "noise_floor"),
 }
 
 PARAMETER_SECTIONS = ("Parameters", "Other Parameters")

@@ -12,7 +12,6 @@ from mbwpipe.compensate import CompensateOptions, run_log
 from mbwpipe.errors import FormatError, InputError
 from mbwpipe.evaluate import evaluate
 from mbwpipe.formats.rig import load_rig, parse_rig
-from mbwpipe.identify import identify
 from mbwpipe.protocols import get_suite
 from mbwpipe.references import builtin
 from mbwpipe.rig import SimulatedRig
@@ -148,10 +147,9 @@ def test_standard_suite_definition():
     assert U[1, 1] > 0  # starts at 0 V going up
 
 
-def test_classical_pipeline_on_the_realistic_rig_lands_near_the_paper():
-    rig = load_rig("pt230_94")
-    rec = characterize(rig, suite="standard")
-    res = identify(rec)
+@pytest.mark.slow
+def test_classical_pipeline_on_the_realistic_rig_lands_near_the_paper(realistic_rig, realistic_rec, realistic_fit):
+    rig, rec, res = realistic_rig, realistic_rec, realistic_fit
     run = run_log(res.params, builtin("triangles", res.params), rig, CompensateOptions(), baseline=None)
     after = evaluate([("char", rec), ("run", run)]).after["bouc-wen"]
     hyst = [v["ratio_pct"] for v in after["hysteresis"].values()]

@@ -81,13 +81,16 @@ def test_cli_view_and_rrd_options(tmp_path):
     assert res.exit_code != 0 and "--recording" in res.stderr
 
 
-def test_diagnosis_view(tmp_path):
+@pytest.mark.slow
+def test_diagnosis_view(tmp_path, scenario4_chain):
     runner = CliRunner()
     run = lambda *a: runner.invoke(app, [str(x) for x in a])
-    assert run("scenario", "--seed", 4, "-o", tmp_path / "r.mcap", "--truth", tmp_path / "t.json", "-q").exit_code == 0
-    assert run("identify", tmp_path / "r.mcap", "-o", tmp_path / "p.json", "-q").exit_code == 0
-    assert run("diagnose", tmp_path / "r.mcap", "--params", tmp_path / "p.json", "-o", tmp_path / "g.json",
-               "--augmented", tmp_path / "a.json", "-q").exit_code == 0
+    d, diagnosed = scenario4_chain
+    assert diagnosed.exit_code == 0, diagnosed.output
+    for name in ("r.mcap", "p.json", "aug.json"):
+        (tmp_path / name).write_bytes((d / name).read_bytes())
+    (tmp_path / "g.json").write_bytes((d / "gap.json").read_bytes())
+    (tmp_path / "a.json").write_bytes((d / "aug.json").read_bytes())
     res = run("view", tmp_path / "g.json", "--recording", tmp_path / "r.mcap", "--params", tmp_path / "p.json",
               "--augmented", tmp_path / "a.json", "-o", tmp_path / "g.rrd")
     assert res.exit_code == 0, res.output

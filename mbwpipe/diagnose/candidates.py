@@ -76,8 +76,20 @@ def _mode_columns(Ym: FloatArray, t: FloatArray, f0: float, zeta: float) -> Floa
 
 
 def sensitivities(params: BoucWenParams, U: FloatArray) -> FloatArray:
-    """dY/dtheta, shape (N, n, p), for the free Bouc-Wen entries (:func:`mbwpipe.model.free_entries`), central
-    differences; Y in µm, theta in the entries' units."""
+    """Sensitivities of the model's outputs to its free entries, by central differences.
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The model.
+    U : ndarray, shape (N, k)
+        Inputs, V.
+
+    Returns
+    -------
+    ndarray, shape (N, n, p)
+        dY/dtheta in µm per unit of each free entry (:func:`mbwpipe.model.free_entries`, in stacking order).
+    """
     n, k = params.shape
     mask = free_entries(n, k)
     base = np.stack([params.D, params.A, params.B, params.Gamma])
@@ -124,7 +136,17 @@ class Design:
     modes: tuple[tuple[float, float], ...]
 
     def subset(self, keep: Sequence[int]) -> Design:
-        """The design restricted to some units (for the inner selection)."""
+        """The design restricted to some units (for the inner selection).
+
+        Parameters
+        ----------
+        keep : sequence of int
+            The units kept, in order.
+
+        Returns
+        -------
+        Design
+        """
         k = list(keep)
         return Design(self.blocks, self.G[k], self.b[k], self.c[k], tuple(self.rows[u] for u in k), self.n_theta,
                       self.modes)

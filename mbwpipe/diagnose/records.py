@@ -29,7 +29,29 @@ TURN_FRACTION = 0.05  # turning points: reversals by at least this fraction of t
 
 @dataclass(frozen=True)
 class Record:
-    """One experiment prepared for the diagnosis (arrays with time on axis 0; V, µm, s)."""
+    """One experiment prepared for the diagnosis.
+
+    Parameters
+    ----------
+    name : str
+        The experiment's name.
+    t : ndarray, shape (N,)
+        Times, s.
+    U : ndarray, shape (N, k)
+        Inputs, V.
+    Y : ndarray, shape (N, n)
+        Measured outputs, µm.
+    excited : tuple of int
+        Indices of the inputs that move.
+    fast : bool
+        Above ``FAST_HZ``.
+    hold : bool
+        Has plateaus of at least ``HOLD_MIN_S``.
+    keep : ndarray of bool, shape (N,)
+        Samples used for fitting and scoring (the start-up segment excluded).
+    Ymodel : ndarray, shape (N, n)
+        The classical model's outputs, µm.
+    """
 
     name: str
     t: FloatArray
@@ -134,7 +156,17 @@ def noise_floor(records: Sequence[Record]) -> FloatArray:
 
 
 def thin_slice(r: Record) -> slice:
-    """The samples of a record used for fitting: every sample of a fast record, about ``SLOW_RATE_HZ`` of a slow one."""
+    """The samples of a record used for fitting: every sample of a fast record, about ``SLOW_RATE_HZ`` of a slow one.
+
+    Parameters
+    ----------
+    r : Record
+        The record.
+
+    Returns
+    -------
+    slice
+    """
     if r.fast:
         return slice(None)
     rate = (r.t.size - 1) / max(float(r.t[-1] - r.t[0]), 1e-12)

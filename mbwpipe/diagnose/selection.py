@@ -29,7 +29,19 @@ RIDGE = 1e-8  # relative ridge of the scaled normal equations
 
 
 def columns(design: Design, chosen: Sequence[str]) -> list[int]:
-    """The design columns of the classical sensitivities and of the chosen candidates."""
+    """The design columns of the classical sensitivities and of the chosen candidates.
+
+    Parameters
+    ----------
+    design : Design
+        The normal equations.
+    chosen : sequence of str
+        Candidate names (drift has no columns).
+
+    Returns
+    -------
+    list of int
+    """
     cols = list(range(design.n_theta))
     for cname in chosen:
         if cname in design.blocks:
@@ -49,7 +61,23 @@ def _summed(blocks: FloatArray, train: Sequence[int], drift: bool) -> FloatArray
 
 
 def solve(design: Design, train: Sequence[int], cols: list[int], drift: bool) -> FloatArray:
-    """Least-squares coefficients of the columns ``cols`` on the training units (scaled, lightly ridged)."""
+    """Least-squares coefficients of the columns ``cols`` on the training units (scaled, lightly ridged).
+
+    Parameters
+    ----------
+    design : Design
+        The normal equations.
+    train : sequence of int
+        The training units.
+    cols : list of int
+        The columns.
+    drift : bool
+        Use the variant with the drift nuisance projected out.
+
+    Returns
+    -------
+    ndarray, shape (len(cols),)
+    """
     G = _summed(design.G, train, drift)[np.ix_(cols, cols)]
     b = _summed(design.b, train, drift)[cols]
     d = np.sqrt(np.maximum(np.diag(G), 1e-300))
@@ -58,7 +86,25 @@ def solve(design: Design, train: Sequence[int], cols: list[int], drift: bool) ->
 
 
 def unit_error(design: Design, u: int, beta: FloatArray, cols: list[int], drift: bool) -> FloatArray:
-    """Per-output weighted squared error of unit ``u`` predicted with coefficients ``beta``."""
+    """Per-output squared error of unit ``u`` predicted with coefficients ``beta``, in noise powers times samples.
+
+    Parameters
+    ----------
+    design : Design
+        The normal equations.
+    u : int
+        The unit.
+    beta : ndarray
+        Coefficients of ``cols``.
+    cols : list of int
+        The columns.
+    drift : bool
+        The nuisance variant.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+    """
     out = []
     for i in range(design.G.shape[2]):
         G = design.G[u, int(drift), i][np.ix_(cols, cols)]
@@ -69,7 +115,22 @@ def unit_error(design: Design, u: int, beta: FloatArray, cols: list[int], drift:
 
 
 def cv(design: Design, units: Sequence[Unit], chosen: Sequence[str]) -> tuple[float, list[FloatArray]]:
-    """Leave-one-unit-out score (noise powers) of the classical model with ``chosen``, and each unit's errors."""
+    """Leave-one-unit-out score of the classical model with ``chosen``, and each unit's errors.
+
+    Parameters
+    ----------
+    design : Design
+        The normal equations.
+    units : sequence of (int, ndarray of bool)
+        The held-out units.
+    chosen : sequence of str
+        The candidates added.
+
+    Returns
+    -------
+    (float, list of ndarray)
+        Mean squared prediction error in noise powers (1 = the noise floor), and per unit the errors per output.
+    """
     cols = columns(design, chosen)
     drift = "drift" in chosen
     errs = []
@@ -149,7 +210,21 @@ def select(design: Design, units: Sequence[Unit], excitation: dict[str, bool]) -
 
 
 def affected_axes(design: Design, units: Sequence[Unit], chosen: Sequence[str]) -> list[int]:
-    """Indices of the outputs whose held-out error the chosen candidates reduce (``AXIS_GAIN``, ``AXIS_SHARE``)."""
+    """Indices of the outputs whose held-out error the chosen candidates reduce (``AXIS_GAIN``, ``AXIS_SHARE``).
+
+    Parameters
+    ----------
+    design : Design
+        The normal equations.
+    units : sequence of (int, ndarray of bool)
+        The held-out units.
+    chosen : sequence of str
+        The chosen candidates.
+
+    Returns
+    -------
+    list of int
+    """
     if not chosen:
         return []
     _, base = cv(design, units, [])
