@@ -1,8 +1,8 @@
 """Which: the candidate effects as regressors, and the design of the variable-addition test.
 
 Each candidate of :data:`CANDIDATES` is a small physical augmentation
-expressed by regressors that mirror the rig's effect of the same name
-(:mod:`mbwpipe.effects`): ``creep`` (sum of first-order elements at
+whose regressors are the rig's effect of the same name at unit magnitude
+(the effect classes of :mod:`mbwpipe.effects`, one definition of each form): ``creep`` (sum of first-order elements at
 ``CREEP_TAUS_S`` on (D U)_i), ``asymmetry`` (s_i ((D U)_i/s_i)^2, s_i the
 axis's stroke at ``effects.REFERENCE_V``), ``dynamics`` (a bending mode per
 axis; f0 and damping profiled over ``MODE_GRID_HZ`` x ``DAMPING_GRID``, then
@@ -25,8 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .._filters import first_order, second_order
-from ..effects import REFERENCE_V
+from ..effects import Asymmetry, Creep, Dynamics
 from ..model import BoucWenParams, free_entries, simulate
 from .records import FloatArray, Record, thin_slice
 
@@ -43,36 +42,33 @@ FD_FLOOR = (1e-3, 1e-3, 1e-5, 1e-5)  # absolute floor of the step for D, A (µm/
 Unit = tuple[int, NDArray[np.bool_]]  # (record index, samples held out together)
 
 
-def _drive(params: BoucWenParams, U: FloatArray) -> FloatArray:
-    return U @ params.D.T
+_RNG = np.random.default_rng(0)  # the effects' signature; creep, asymmetry and a mode draw nothing
 
 
 def _creep_columns(params: BoucWenParams, t: FloatArray, U: FloatArray) -> FloatArray:
-    v = _drive(params, U)
-    out = np.zeros_like(v)
-    for i in range(v.shape[1]):
-        vi = np.ascontiguousarray(v[:, i])
-        for tau in CREEP_TAUS_S:
-            out[:, i] += first_order(vi, t, tau)
-    return out
+    """Per output, the rig's creep form at unit gain (:class:`mbwpipe.effects.Creep`, taus ``CREEP_TAUS_S``)."""
+    n = params.n_outputs
+    unit = Creep(axes=tuple(range(n)), gain_per_decade=np.ones(n), time_constants_s=CREEP_TAUS_S, D=params.D)
+    return unit.apply(t, U, np.zeros((t.size, n)), _RNG)
 
 
 def _asym_columns(params: BoucWenParams, U: FloatArray) -> FloatArray:
-    v = _drive(params, U)
-    s = np.sum(np.abs(params.D), axis=1) * REFERENCE_V  # the rig's asymmetry form (mbwpipe.effects)
-    s = np.where(s > 0, s, 1.0)
-    return s * (v / s) ** 2
+    """Per output, the rig's asymmetry form at unit even fraction (:class:`mbwpipe.effects.Asymmetry`)."""
+    n = params.n_outputs
+    axes = tuple(i for i in range(n) if np.sum(np.abs(params.D[i])) > 0)  # an axis without gain has no even part
+    unit = Asymmetry(axes=axes, even_fraction=np.ones(len(axes)), D=params.D)
+    return unit.apply(np.zeros(U.shape[0]), U, np.zeros((U.shape[0], n)), _RNG)
 
 
 def _mode_columns(Ym: FloatArray, t: FloatArray, f0: float, zeta: float) -> FloatArray:
+    """Per output, what the rig's bending mode (:class:`mbwpipe.effects.Dynamics`) adds to the model's output."""
     dt = float(np.median(np.diff(t)))
     if f0 >= MODE_NYQUIST_FRACTION / dt:
         return np.zeros_like(Ym)
-    out = np.empty_like(Ym)
-    for i in range(Ym.shape[1]):
-        yi = np.ascontiguousarray(Ym[:, i])
-        out[:, i] = second_order(yi, dt, f0, zeta) - yi
-    return out
+    n = Ym.shape[1]
+    mode = Dynamics(axes=tuple(range(n)), mode_hz=np.full(n, f0), damping=np.full(n, zeta), amplifier_hz=0.0,
+                    inputs=())
+    return mode.apply(t, np.zeros((t.size, 0)), Ym, _RNG) - Ym
 
 
 def sensitivities(params: BoucWenParams, U: FloatArray) -> FloatArray:
