@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Generic, TypeVar
 
 from .._io import read_json_document, to_json, write_bytes_atomic
 from ..errors import FormatError
@@ -135,3 +135,68 @@ def write_document(path: str | os.PathLike[str], obj: Any, format_name: str, ver
         The format version written.
     """
     write_bytes_atomic(path, to_json(document(obj, format_name, version)).encode())
+
+
+class JsonFormat(Generic[T]):
+    """A JSON result format: its dataclass, name, version and kind, with its writer and reader.
+
+    Parameters
+    ----------
+    cls : type
+        The format's frozen, keyword-only dataclass.
+    name : str
+        The format's name (``format`` in the file).
+    version : int
+        The version written, and the newest one read.
+    what : str
+        The kind of file, in errors (``"metrics"``, ``"diagnosis"``).
+    """
+
+    def __init__(self, cls: type[T], name: str, version: int, what: str) -> None:
+        self.cls, self.name, self.version, self.what = cls, name, version, what
+
+    def document(self, obj: T) -> dict[str, Any]:
+        """The JSON document of ``obj`` (see :func:`document`).
+
+        Parameters
+        ----------
+        obj : the format's dataclass
+            The contents.
+
+        Returns
+        -------
+        dict
+            Ready for :func:`mbwpipe._io.to_json`.
+        """
+        return document(obj, self.name, self.version)
+
+    def write(self, path: str | os.PathLike[str], obj: T) -> None:
+        """Write ``obj`` atomically: a failure leaves no partial file.
+
+        Parameters
+        ----------
+        path : path-like
+            The file to write (.json).
+        obj : the format's dataclass
+            The contents.
+        """
+        write_document(path, obj, self.name, self.version)
+
+    def read(self, path: str | os.PathLike[str]) -> T:
+        """Read and validate a file of this format.
+
+        Parameters
+        ----------
+        path : path-like
+            The file (.json).
+
+        Returns
+        -------
+        the format's dataclass
+
+        Raises
+        ------
+        FormatError
+            Not a file of this format, a newer version, or missing/unknown keys.
+        """
+        return read_document(self.cls, path, self.name, self.version, self.what)

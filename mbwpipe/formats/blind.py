@@ -18,12 +18,11 @@ trials give the same bytes.  Readers accept versions up to
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from typing import Any
 
 from .. import __version__
-from ._document import document, read_document, write_document
+from ._document import JsonFormat
 
 FORMAT_NAME = "mbwpipe.blind"
 FORMAT_VERSION = 1
@@ -62,50 +61,7 @@ class BlindResult:
             raise ValueError("no score")
 
 
-def blind_document(b: BlindResult) -> dict[str, Any]:
-    """The JSON document of ``b`` (format ``FORMAT_NAME``, version ``FORMAT_VERSION``).
-
-    Parameters
-    ----------
-    b : BlindResult
-        The contents.
-
-    Returns
-    -------
-    dict
-        Ready for :func:`mbwpipe._io.to_json`.
-    """
-    return document(b, FORMAT_NAME, FORMAT_VERSION)
-
-
-def write_blind(path: str | os.PathLike[str], b: BlindResult) -> None:
-    """Write a blind-check file atomically: a failure leaves no partial file.
-
-    Parameters
-    ----------
-    path : path-like
-        The file to write (.json).
-    b : BlindResult
-        The contents.
-    """
-    write_document(path, b, FORMAT_NAME, FORMAT_VERSION)
-
-
-def read_blind(path: str | os.PathLike[str]) -> BlindResult:
-    """Read and validate a blind-check file.
-
-    Parameters
-    ----------
-    path : path-like
-        The file (.json).
-
-    Returns
-    -------
-    BlindResult
-
-    Raises
-    ------
-    FormatError
-        Not a blind-check file, a newer version, or missing/unknown keys.
-    """
-    return read_document(BlindResult, path, FORMAT_NAME, FORMAT_VERSION, "blind-check")
+BLIND = JsonFormat(BlindResult, FORMAT_NAME, FORMAT_VERSION, "blind-check")
+blind_document = BLIND.document
+write_blind = BLIND.write
+read_blind = BLIND.read

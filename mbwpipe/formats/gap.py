@@ -20,12 +20,11 @@ version has.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from typing import Any
 
 from .. import __version__
-from ._document import document, read_document, write_document
+from ._document import JsonFormat
 
 FORMAT_NAME = "mbwpipe.gap"
 FORMAT_VERSION = 1
@@ -76,50 +75,7 @@ class Gap:
                 raise ValueError(f"{name} must be an object")
 
 
-def gap_document(g: Gap) -> dict[str, Any]:
-    """The JSON document of ``g`` (format ``FORMAT_NAME``, version ``FORMAT_VERSION``).
-
-    Parameters
-    ----------
-    g : Gap
-        The contents.
-
-    Returns
-    -------
-    dict
-        Ready for :func:`mbwpipe._io.to_json`.
-    """
-    return document(g, FORMAT_NAME, FORMAT_VERSION)
-
-
-def write_gap(path: str | os.PathLike[str], g: Gap) -> None:
-    """Write a diagnosis file atomically: a failure leaves no partial file.
-
-    Parameters
-    ----------
-    path : path-like
-        The file to write (.json).
-    g : Gap
-        The contents.
-    """
-    write_document(path, g, FORMAT_NAME, FORMAT_VERSION)
-
-
-def read_gap(path: str | os.PathLike[str]) -> Gap:
-    """Read and validate a diagnosis file (format name, version, the keys every version has).
-
-    Parameters
-    ----------
-    path : path-like
-        The file (.json).
-
-    Returns
-    -------
-    Gap
-
-    Raises
-    ------
-    FormatError
-        Not a diagnosis file, a newer version, or missing/unknown keys.
-    """
-    return read_document(Gap, path, FORMAT_NAME, FORMAT_VERSION, "diagnosis")
+GAP = JsonFormat(Gap, FORMAT_NAME, FORMAT_VERSION, "diagnosis")
+gap_document = GAP.document
+write_gap = GAP.write
+read_gap = GAP.read

@@ -21,12 +21,11 @@ versions up to ``FORMAT_VERSION`` and reject newer ones.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from typing import Any
 
 from .. import __version__
-from ._document import document, read_document, write_document
+from ._document import JsonFormat
 
 FORMAT_NAME = "mbwpipe.metrics"
 FORMAT_VERSION = 1
@@ -72,50 +71,7 @@ class Metrics:
                 raise ValueError(f"{name} must be an object")
 
 
-def metrics_document(m: Metrics) -> dict[str, Any]:
-    """The JSON document of ``m`` (format ``FORMAT_NAME``, version ``FORMAT_VERSION``).
-
-    Parameters
-    ----------
-    m : Metrics
-        The contents.
-
-    Returns
-    -------
-    dict
-        Ready for :func:`mbwpipe._io.to_json`.
-    """
-    return document(m, FORMAT_NAME, FORMAT_VERSION)
-
-
-def write_metrics(path: str | os.PathLike[str], m: Metrics) -> None:
-    """Write a metrics file atomically: a failure leaves no partial file.
-
-    Parameters
-    ----------
-    path : path-like
-        The file to write (.json).
-    m : Metrics
-        The contents.
-    """
-    write_document(path, m, FORMAT_NAME, FORMAT_VERSION)
-
-
-def read_metrics(path: str | os.PathLike[str]) -> Metrics:
-    """Read and validate a metrics file.
-
-    Parameters
-    ----------
-    path : path-like
-        The file (.json).
-
-    Returns
-    -------
-    Metrics
-
-    Raises
-    ------
-    FormatError
-        Not a metrics file, a newer version, or missing/unknown keys.
-    """
-    return read_document(Metrics, path, FORMAT_NAME, FORMAT_VERSION, "metrics")
+METRICS = JsonFormat(Metrics, FORMAT_NAME, FORMAT_VERSION, "metrics")
+metrics_document = METRICS.document
+write_metrics = METRICS.write
+read_metrics = METRICS.read

@@ -17,12 +17,11 @@ Readers accept versions up to ``FORMAT_VERSION`` and reject newer ones.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from typing import Any
 
 from .. import __version__
-from ._document import document, read_document, write_document
+from ._document import JsonFormat
 
 FORMAT_NAME = "mbwpipe.truth"
 FORMAT_VERSION = 1
@@ -69,50 +68,7 @@ class Truth:
             raise ValueError("an effect acts on at least one axis, none on no axis")
 
 
-def truth_document(t: Truth) -> dict[str, Any]:
-    """The JSON document of ``t`` (format ``FORMAT_NAME``, version ``FORMAT_VERSION``).
-
-    Parameters
-    ----------
-    t : Truth
-        The contents.
-
-    Returns
-    -------
-    dict
-        Ready for :func:`mbwpipe._io.to_json`.
-    """
-    return document(t, FORMAT_NAME, FORMAT_VERSION)
-
-
-def write_truth(path: str | os.PathLike[str], t: Truth) -> None:
-    """Write a truth file atomically: a failure leaves no partial file.
-
-    Parameters
-    ----------
-    path : path-like
-        The file to write (.json).
-    t : Truth
-        The contents.
-    """
-    write_document(path, t, FORMAT_NAME, FORMAT_VERSION)
-
-
-def read_truth(path: str | os.PathLike[str]) -> Truth:
-    """Read and validate a truth file.
-
-    Parameters
-    ----------
-    path : path-like
-        The file (.json).
-
-    Returns
-    -------
-    Truth
-
-    Raises
-    ------
-    FormatError
-        Not a truth file, a newer version, or missing/unknown keys.
-    """
-    return read_document(Truth, path, FORMAT_NAME, FORMAT_VERSION, "truth")
+TRUTH = JsonFormat(Truth, FORMAT_NAME, FORMAT_VERSION, "truth")
+truth_document = TRUTH.document
+write_truth = TRUTH.write
+read_truth = TRUTH.read
