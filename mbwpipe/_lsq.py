@@ -100,6 +100,41 @@ def parallel_columns(columns: Sequence[Callable[[], FloatArray]], out: FloatArra
     return out
 
 
+def difference_columns(fun: Callable[[FloatArray], FloatArray], theta: FloatArray, steps: FloatArray, *,
+                       f0: FloatArray | None = None) -> list[Callable[[], FloatArray]]:
+    """Finite-difference Jacobian columns of ``fun`` at ``theta``, one callable each (for :func:`parallel_columns`).
+
+    Parameters
+    ----------
+    fun : callable
+        theta (p,) -> values (m,).
+    theta : ndarray, shape (p,)
+        The point.
+    steps : ndarray, shape (q,)
+        The step of each of the first q parameters (signed; q <= p).
+    f0 : ndarray, shape (m,), optional
+        ``fun(theta)``: forward differences ``(fun(theta + h e_c) - f0) / h``; without it, central differences
+        ``(fun(theta + h e_c) - fun(theta - h e_c)) / 2h``.
+
+    Returns
+    -------
+    list of callable
+        Column c returns d fun / d theta_c, shape (m,).
+    """
+    def column(c: int) -> Callable[[], FloatArray]:
+        def col() -> FloatArray:
+            th = theta.copy()
+            th[c] += steps[c]
+            if f0 is not None:
+                return (fun(th) - f0) / steps[c]
+            fp = fun(th)
+            th[c] -= 2 * steps[c]
+            return (fp - fun(th)) / (2 * steps[c])
+        return col
+
+    return [column(c) for c in range(len(steps))]
+
+
 class _Tracked:
     """Wraps the residual: counts evaluations, keeps the best point, enforces the deadline."""
 

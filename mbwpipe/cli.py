@@ -87,8 +87,20 @@ def main(
     """mbwpipe: characterize -> identify (-> compensate -> evaluate), ingest for lab data."""
 
 
+#: Library options named in library messages, as the command line spells them.
+_OPTION_SPELLING = {"pinv=True": "--pinv", "initial_state='fit'": "--initial-state fit",
+                    "initial_state='rest'": "--initial-state rest"}
+
+
+def _spelt(message: str) -> str:
+    """A library message with its option names as the command line spells them."""
+    for library, flag in _OPTION_SPELLING.items():
+        message = message.replace(library, flag)
+    return message
+
+
 def _fail(command: str, message: str, code: int) -> None:
-    typer.echo(f"mbwpipe {command}: error: {message}", err=True)
+    typer.echo(f"mbwpipe {command}: error: {_spelt(message)}", err=True)
     raise typer.Exit(code)
 
 
@@ -277,7 +289,7 @@ def identify(
     worst_txt = (f", direct transfers RMS <= {max(direct):.3g} % of range" if direct else "") + (
         f", every transfer RMS <= {worst_um:.3g} µm" if worst_um is not None else "")
     for warning in res.fit["warnings"]:
-        typer.echo(f"mbwpipe identify: warning: {warning}", err=True)
+        typer.echo(f"mbwpipe identify: warning: {_spelt(warning)}", err=True)
     typer.echo(f"{output}: {res.params.n_outputs}x{res.params.n_inputs} model, {res.identifiability['method']}, "
                f"rank {res.identifiability['rank']}/{res.identifiability['n_parameters']}{worst_txt}")
 

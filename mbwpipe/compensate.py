@@ -165,7 +165,7 @@ def inverse_gain(D: FloatArray, *, pinv: bool = False) -> FloatArray:
         if rank < n:
             raise InputError(
                 f"D is singular (rank {rank} < {n}): some inputs act on the outputs in linearly dependent "
-                "ways, so D^-1 does not exist; use the pseudo-inverse D^+ (--pinv) for a least-squares command"
+                "ways, so D^-1 does not exist; use the pseudo-inverse D^+ (pinv=True) for a least-squares command"
             )
         return np.asarray(np.linalg.inv(D), dtype=np.float64)
     # rank-deficient D: D^+ still gives the minimum-norm least-squares command

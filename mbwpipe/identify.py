@@ -68,7 +68,7 @@ from numpy.typing import NDArray
 
 from ._arrays import column_ranges
 from ._kernels import path_kernel
-from ._lsq import SOLVERS, LSQResult, parallel_columns
+from ._lsq import SOLVERS, LSQResult, difference_columns, parallel_columns
 from .errors import IdentificationError, InputError
 from .formats.params import ParamsFile
 from .formats.recording import Experiment, Recording
@@ -505,15 +505,8 @@ class _Problem:
         steps = 1e-7 * np.maximum(np.abs(theta), 1e-3)
         steps = np.where(theta + steps > ub, -steps, steps)
         J = np.zeros((f0.size, theta.size), order="F")  # columns contiguous: each is written at once
-
-        def model_column(c: int) -> Callable[[], FloatArray]:
-            def col() -> FloatArray:
-                th = theta.copy()
-                th[c] += steps[c]
-                return (self.residual(th) - f0) / steps[c]
-            return col
-
-        parallel_columns([model_column(c) for c in range(lay.n_model)], J[:, : lay.n_model])  # a view: fills J
+        columns = difference_columns(self.residual, theta, steps[: lay.n_model], f0=f0)
+        parallel_columns(columns, J[:, : lay.n_model])  # a view: fills J
         if lay.n_states:
             mats = lay.matrices(theta, self.base)
             for e in range(len(self.data)):
@@ -574,7 +567,7 @@ def _reasons(tried: Sequence[dict[str, Any]]) -> str:
 
 
 def _hint(fit_h0: bool) -> str:
-    first = "" if fit_h0 else "if the records do not start from a depoled state, try --initial-state fit; "
+    first = "" if fit_h0 else "if the records do not start from a depoled state, try initial_state='fit'; "
     return first + ("if the output is not a rate-independent hysteresis of the input (dynamics, a wrong time base "
                     "or unit), the model class is wrong: see mbwpipe diagnose")
 
@@ -1196,7 +1189,7 @@ def identify(rec: Recording, options: IdentifyOptions | None = None, *,
         if abs(r) > RIDGE_CORRELATION:
             fit["warnings"].append(
                 f"{key}: D and A trade off (correlation {r:.4f}): the records do not determine how the loop "
-                "saturates (B); excite several amplitudes, or if the records start from rest try --initial-state rest")
+                "saturates (B); excite several amplitudes, or if the records start from rest try initial_state='rest'")
     if h0_um:
         fit["initial_states_um"] = h0_um
     return IdentifyResult(params=params, fit=fit, identifiability=ident, stages=stages, initial_states=h0_um)

@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..effects import Asymmetry, Creep, Dynamics
+from .._lsq import difference_columns, parallel_columns
 from ..model import BoucWenParams, free_entries, simulate
 from .records import FloatArray, Record, thin_slice
 
@@ -89,16 +90,17 @@ def sensitivities(params: BoucWenParams, U: FloatArray) -> FloatArray:
     n, k = params.shape
     mask = free_entries(n, k)
     base = np.stack([params.D, params.A, params.B, params.Gamma])
-    cols = []
-    for f, i, j in zip(*np.nonzero(mask)):
-        h = FD_STEP * max(abs(base[f, i, j]), FD_FLOOR[f])
+    theta = base[mask]
+    steps = FD_STEP * np.maximum(np.abs(theta), np.asarray(FD_FLOOR)[np.nonzero(mask)[0]])
+
+    def outputs(th: FloatArray) -> FloatArray:
         st = base.copy()
-        st[f, i, j] += h
-        Yp = simulate(BoucWenParams(D=st[0], A=st[1], B=st[2], Gamma=st[3]), U)
-        st[f, i, j] -= 2 * h
-        Ym = simulate(BoucWenParams(D=st[0], A=st[1], B=st[2], Gamma=st[3]), U)
-        cols.append((Yp - Ym) / (2 * h))
-    return np.stack(cols, axis=2)
+        st[mask] = th
+        return simulate(BoucWenParams(D=st[0], A=st[1], B=st[2], Gamma=st[3]), U).ravel()
+
+    J = np.empty((U.shape[0] * n, theta.size), order="F")
+    parallel_columns(difference_columns(outputs, theta, steps), J)  # the same column machinery as identify
+    return J.reshape(U.shape[0], n, theta.size)
 
 
 @dataclass(frozen=True)
