@@ -21,12 +21,13 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# on every core (pytest-xdist); tests of one module stay on one worker so that its cached scenarios are shared
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadscope --durations=10
 
 # the same without the end-to-end runs marked slow (a quick check while editing)
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n auto --dist loadscope -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench.py

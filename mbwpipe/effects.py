@@ -36,6 +36,15 @@ Defaults and their sources:
     Mechanical play (backlash) of half width ``half_width_um`` on the
     output: not a piezo effect, kept as an *open-set* effect outside the
     diagnosis library (blind tests must call it unexplained).
+``sensor``
+    A nonlinear displacement sensor, y + c s_i (y/s_i)^3 (default c = 0.02):
+    the second open-set effect.
+
+Forms beyond the defaults, so that a rig need not mirror the diagnosis'
+candidates: creep driven by the output (a creep operator after the
+hysteresis) or following the logarithmic law; a second bending mode; an
+even part of the output, or a cubic even part |x|^3; a slow polynomial
+drift.
 """
 
 from __future__ import annotations
@@ -163,6 +172,10 @@ class Creep(_OnOutput):
         Time constants of the elements, s.
     D : ndarray, shape (n, k)
         The rig's piezoelectric gains, µm/V (the driver is (D U)_i).
+    driver : {"input", "output"}
+        ``input``: the elements are driven by (D U)_i, creep on the input path (as Kuhnen's creep operator on
+        the voltage); ``output``: by the displacement y_i itself, a creep operator in cascade after the
+        hysteresis.
     """
 
     name = "creep"
@@ -170,6 +183,7 @@ class Creep(_OnOutput):
     gain_per_decade: FloatArray  # (len(axes),), fraction of the driver per element
     time_constants_s: tuple[float, ...]
     D: FloatArray
+    driver: str = "input"
 
     def apply(self, t: FloatArray, U: FloatArray, Y: FloatArray, rng: np.random.Generator) -> FloatArray:
         """Add to output i, per time constant tau, ``gain_per_decade`` times (D U)_i low-passed with tau.
@@ -191,7 +205,7 @@ class Creep(_OnOutput):
             Displacements after the effect, µm.
         """
         out = Y.copy()
-        drive = U @ self.D.T
+        drive = U @ self.D.T if self.driver == "input" else Y
         for a, i in enumerate(self.axes):
             v = np.ascontiguousarray(drive[:, i])
             for tau in self.time_constants_s:
@@ -215,6 +229,10 @@ class Dynamics:
         First-order bandwidth of the amplifiers, Hz (<= 0: none).
     inputs : tuple of int
         Indices of the inputs whose amplifier is band-limited.
+    mode2_hz, damping2 : ndarray, shape (len(axes),), optional
+        A second mode in parallel, Hz (0: none), and its damping ratio.
+    weight2 : ndarray, shape (len(axes),), optional
+        The share of the DC gain the second mode carries (the first keeps 1 - weight2).
     """
 
     name = "dynamics"
@@ -223,6 +241,9 @@ class Dynamics:
     damping: FloatArray
     amplifier_hz: float
     inputs: tuple[int, ...]  # inputs whose amplifier is band-limited
+    mode2_hz: FloatArray | None = None  # (len(axes),), a second mode in parallel (0: none)
+    damping2: FloatArray | None = None
+    weight2: FloatArray | None = None  # share of the DC gain carried by the second mode
 
     def apply_input(self, t: FloatArray, U: FloatArray, rng: np.random.Generator) -> FloatArray:
         """The voltages low-passed by the amplifiers of :attr:`inputs` (first order, ``amplifier_hz``).
@@ -273,6 +294,11 @@ class Dynamics:
         for a, i in enumerate(self.axes):
             if self.mode_hz[a] > 0:
                 out[:, i] = _filters.second_order(np.ascontiguousarray(Y[:, i]), dt, self.mode_hz[a], self.damping[a])
+            if self.mode2_hz is not None and self.damping2 is not None and self.weight2 is not None \
+                    and self.mode2_hz[a] > 0:
+                w = float(self.weight2[a])
+                second = _filters.second_order(np.ascontiguousarray(Y[:, i]), dt, self.mode2_hz[a], self.damping2[a])
+                out[:, i] = (1 - w) * out[:, i] + w * second
         return out
 
 
@@ -288,12 +314,18 @@ class Asymmetry(_OnOutput):
         The coefficient c of each output.
     D : ndarray, shape (n, k)
         The rig's piezoelectric gains, µm/V.
+    driver : {"input", "output"}
+        The even part of (D U)_i (in the input) or of y_i (in the output).
+    power : {2, 3}
+        ``2``: c s (x/s)^2; ``3``: c s |x/s|^3 (both even).
     """
 
     name = "asymmetry"
     axes: tuple[int, ...]
     even_fraction: FloatArray
     D: FloatArray
+    driver: str = "input"
+    power: int = 2
 
     def apply(self, t: FloatArray, U: FloatArray, Y: FloatArray, rng: np.random.Generator) -> FloatArray:
         """Add ``c s_i ((D U)_i / s_i)^2`` to output i, with s_i = sum_j |D_ij| :data:`REFERENCE_V`.
@@ -315,10 +347,13 @@ class Asymmetry(_OnOutput):
             Displacements after the effect, µm.
         """
         out = Y.copy()
-        drive = U @ self.D.T
+        drive = U @ self.D.T if self.driver == "input" else Y
         for a, i in enumerate(self.axes):
             s = float(np.sum(np.abs(self.D[i]))) * REFERENCE_V
-            out[:, i] += self.even_fraction[a] * s * (drive[:, i] / s) ** 2
+            if self.power == 2:
+                out[:, i] += self.even_fraction[a] * s * (drive[:, i] / s) ** 2
+            else:
+                out[:, i] += self.even_fraction[a] * s * np.abs(drive[:, i] / s) ** 3
         return out
 
 
@@ -340,6 +375,9 @@ class Drift(_OnOutput):
         Random-walk intensity, µm/√s.
     signed : bool
         True: ramp and settling as given; False: their sign is drawn per axis.
+    poly_um : tuple of float
+        A slow polynomial added on every axis: sum_q poly_um[q] (t'/T)^(q+2), t' the time since the
+        experiment's first sample and T its duration, µm (empty: none).
     """
 
     name = "drift"
@@ -349,6 +387,7 @@ class Drift(_OnOutput):
     settle_s: float
     walk_um_per_sqrt_s: FloatArray
     signed: bool
+    poly_um: tuple[float, ...] = ()
 
     def apply(self, t: FloatArray, U: FloatArray, Y: FloatArray, rng: np.random.Generator) -> FloatArray:
         """Add ramp, settling (times a sign) and random walk, from the experiment's first sample.
@@ -376,6 +415,9 @@ class Drift(_OnOutput):
             walk = np.concatenate([[0.0], np.cumsum(rng.standard_normal(tt.size - 1) * np.sqrt(np.diff(tt)))])
             out[:, i] += sign * (self.rate_um_per_s[a] * tt + self.settle_um[a] * (1 - np.exp(-tt / self.settle_s))) \
                 + self.walk_um_per_sqrt_s[a] * walk
+            if self.poly_um:
+                x = tt / max(float(tt[-1]), 1e-12)
+                out[:, i] += sign * sum(c * x ** (q + 2) for q, c in enumerate(self.poly_um))
         return out
 
 
@@ -420,6 +462,58 @@ class Play(_OnOutput):
         return out
 
 
+@dataclass(frozen=True)
+class Sensor(_OnOutput):
+    """Effect ``sensor``: a nonlinear displacement sensor, y_meas = y + c s (y/s)^3 (odd, cubic).
+
+    Not a piezo effect: like ``play``, an *open-set* effect outside the diagnosis library.
+
+    Parameters
+    ----------
+    axes : tuple of int
+        Indices of the outputs it acts on.
+    cubic_fraction : ndarray, shape (len(axes),)
+        The coefficient c of each output.
+    D : ndarray, shape (n, k)
+        The rig's piezoelectric gains, µm/V (s_i = sum_j |D_ij| :data:`REFERENCE_V`).
+    """
+
+    name = "sensor"
+    axes: tuple[int, ...]
+    cubic_fraction: FloatArray
+    D: FloatArray
+
+    def apply(self, t: FloatArray, U: FloatArray, Y: FloatArray, rng: np.random.Generator) -> FloatArray:
+        """Each output of :attr:`axes` through the sensor's cubic characteristic.
+
+        Parameters
+        ----------
+        t : ndarray, shape (N,)
+            Sample times, s.
+        U : ndarray, shape (N, k)
+            Voltages at the core, V.
+        Y : ndarray, shape (N, n)
+            Displacements before the effect, µm (not modified).
+        rng : numpy.random.Generator
+            Not used (the effect is deterministic).
+
+        Returns
+        -------
+        ndarray, shape (N, n)
+            Measured displacements, µm.
+        """
+        out = Y.copy()
+        for a, i in enumerate(self.axes):
+            s = float(np.sum(np.abs(self.D[i]))) * REFERENCE_V
+            out[:, i] += self.cubic_fraction[a] * s * (Y[:, i] / s) ** 3
+        return out
+
+
+#: The log creep law's elements: three per decade from 10 ms to 1000 s (the PI law ΔL(t) = ΔL0 [1 + γ log10(t/t0)]
+#: is a step response growing by γ per decade; equal elements spaced evenly in log τ give that within a few %).
+LOG_CREEP_TAUS_S = tuple(float(x) for x in np.geomspace(0.01, 1000.0, 16))
+
+
 def make_creep(table: Mapping[str, Any], config: RigConfig) -> Creep:
     """The creep effect of an ``[[effects]]`` table.
 
@@ -428,7 +522,10 @@ def make_creep(table: Mapping[str, Any], config: RigConfig) -> Creep:
     table : mapping
         The ``[[effects]]`` table: ``type``, optional ``axes`` (output names,
         default all), ``enabled``, ``gain_per_decade`` (default 0.015) and
-        ``time_constants_s`` (s, default 0.1, 1, 10, 100).
+        ``time_constants_s`` (s, default 0.1, 1, 10, 100), ``driver``
+        (``input``: (D U)_i, default; ``output``: y_i) and ``law``
+        (``elements``, default; ``log``: :data:`LOG_CREEP_TAUS_S`, the
+        gain per decade spread over them).
     config : RigConfig
         The rig (its outputs and D).
 
@@ -442,12 +539,23 @@ def make_creep(table: Mapping[str, Any], config: RigConfig) -> Creep:
         An unknown key or axis, a per-axis value of the wrong length, or a
         time constant that is not positive.
     """
-    _check_keys(table, {"gain_per_decade", "time_constants_s"})
+    _check_keys(table, {"gain_per_decade", "time_constants_s", "driver", "law"})
     axes = _axes(table, config)
-    taus = tuple(float(x) for x in table.get("time_constants_s", (0.1, 1.0, 10.0, 100.0)))
+    driver = str(table.get("driver", "input"))
+    law = str(table.get("law", "elements"))
+    if driver not in ("input", "output") or law not in ("elements", "log"):
+        raise InputError("effect creep: driver must be input or output, law elements or log")
+    gains = _per_axis(table, "gain_per_decade", 0.015, len(axes))
+    if law == "log":
+        if "time_constants_s" in table:
+            raise InputError("effect creep: the log law sets its own time constants")
+        taus = LOG_CREEP_TAUS_S
+        gains = gains * (np.log10(taus[-1] / taus[0]) / len(taus))  # gamma per decade over the whole bank
+    else:
+        taus = tuple(float(x) for x in table.get("time_constants_s", (0.1, 1.0, 10.0, 100.0)))
     if not taus or any(not np.isfinite(x) or x <= 0 for x in taus):
         raise InputError("effect creep: time_constants_s must be positive")
-    return Creep(axes, _per_axis(table, "gain_per_decade", 0.015, len(axes)), taus, config.params.D)
+    return Creep(axes, gains, taus, config.params.D, driver)
 
 
 def make_dynamics(table: Mapping[str, Any], config: RigConfig) -> Dynamics:
@@ -458,7 +566,9 @@ def make_dynamics(table: Mapping[str, Any], config: RigConfig) -> Dynamics:
     table : mapping
         The ``[[effects]]`` table: ``type``, optional ``axes`` (output names,
         default all), ``enabled``, ``mode_hz`` (Hz, default 1000), ``damping``
-        (default 0.02) and ``amplifier_hz`` (Hz, default 3000).
+        (default 0.02), ``amplifier_hz`` (Hz, default 3000) and, for a second
+        mode in parallel, ``mode2_hz`` (Hz), ``damping2`` (default 0.02) and
+        ``weight2`` (its share of the DC gain, default 0.3).
     config : RigConfig
         The rig (its outputs, inputs and sample rate).
 
@@ -472,19 +582,25 @@ def make_dynamics(table: Mapping[str, Any], config: RigConfig) -> Dynamics:
         An unknown key or axis, a per-axis value of the wrong length, mode_hz
         < 0 or at or above the Nyquist frequency, or damping outside (0, 1).
     """
-    _check_keys(table, {"mode_hz", "damping", "amplifier_hz"})
+    _check_keys(table, {"mode_hz", "damping", "amplifier_hz", "mode2_hz", "damping2", "weight2"})
     axes = _axes(table, config)
     mode = _per_axis(table, "mode_hz", 1000.0, len(axes))
     zeta = _per_axis(table, "damping", 0.02, len(axes))
+    mode2 = _per_axis(table, "mode2_hz", 0.0, len(axes)) if "mode2_hz" in table else None
+    zeta2 = _per_axis(table, "damping2", 0.02, len(axes)) if mode2 is not None else None
+    weight2 = _per_axis(table, "weight2", 0.3, len(axes)) if mode2 is not None else None
     if np.any(mode < 0) or np.any(zeta <= 0) or np.any(zeta >= 1):
         raise InputError("effect dynamics: mode_hz must be >= 0 and 0 < damping < 1")
+    if mode2 is not None and (np.any(mode2 < 0) or np.any(zeta2 <= 0) or np.any(zeta2 >= 1)  # type: ignore[operator]
+                              or np.any(weight2 < 0) or np.any(weight2 > 1)):  # type: ignore[operator]
+        raise InputError("effect dynamics: mode2_hz must be >= 0, 0 < damping2 < 1 and 0 <= weight2 <= 1")
     nyquist = config.sample_rate_hz / 2
-    if np.any(mode >= nyquist):
+    if np.any(mode >= nyquist) or (mode2 is not None and np.any(mode2 >= nyquist)):
         raise InputError(f"effect dynamics: mode_hz must be below the Nyquist frequency {nyquist:g} Hz")
     amp = float(table.get("amplifier_hz", 3000.0))
     # the amplifier of input j drives output j (direct transfers)
     inputs = tuple(i for i in axes if i < config.params.n_inputs)
-    return Dynamics(axes, mode, zeta, amp, inputs)
+    return Dynamics(axes, mode, zeta, amp, inputs, mode2, zeta2, weight2)
 
 
 def make_asymmetry(table: Mapping[str, Any], config: RigConfig) -> Asymmetry:
@@ -494,7 +610,9 @@ def make_asymmetry(table: Mapping[str, Any], config: RigConfig) -> Asymmetry:
     ----------
     table : mapping
         The ``[[effects]]`` table: ``type``, optional ``axes`` (output names,
-        default all), ``enabled`` and ``even_fraction`` (default 0.04).
+        default all), ``enabled``, ``even_fraction`` (default 0.04), ``driver``
+        (``input``: of (D U)_i, default; ``output``: of y_i) and ``power``
+        (2, default, or 3: c s |x/s|^3).
     config : RigConfig
         The rig (its outputs and D).
 
@@ -507,9 +625,13 @@ def make_asymmetry(table: Mapping[str, Any], config: RigConfig) -> Asymmetry:
     InputError
         An unknown key or axis, a per-axis value of the wrong length.
     """
-    _check_keys(table, {"even_fraction"})
+    _check_keys(table, {"even_fraction", "driver", "power"})
     axes = _axes(table, config)
-    return Asymmetry(axes, _per_axis(table, "even_fraction", 0.04, len(axes)), config.params.D)
+    driver = str(table.get("driver", "input"))
+    power = table.get("power", 2)
+    if driver not in ("input", "output") or power not in (2, 3):
+        raise InputError("effect asymmetry: driver must be input or output, power 2 or 3")
+    return Asymmetry(axes, _per_axis(table, "even_fraction", 0.04, len(axes)), config.params.D, driver, int(power))
 
 
 def make_drift(table: Mapping[str, Any], config: RigConfig) -> Drift:
@@ -521,8 +643,9 @@ def make_drift(table: Mapping[str, Any], config: RigConfig) -> Drift:
         The ``[[effects]]`` table: ``type``, optional ``axes`` (output names,
         default all), ``enabled``, ``rate_um_per_s`` (µm/s, default 0.003),
         ``settle_um`` (µm, default 0.05), ``settle_s`` (s, default 30),
-        ``walk_um_per_sqrt_s`` (µm/√s, default 0.001) and ``signed``
-        (default false).
+        ``walk_um_per_sqrt_s`` (µm/√s, default 0.001), ``signed``
+        (default false) and ``poly_um`` (µm, coefficients of a slow
+        polynomial from the quadratic term up, default none).
     config : RigConfig
         The rig (its outputs).
 
@@ -536,14 +659,15 @@ def make_drift(table: Mapping[str, Any], config: RigConfig) -> Drift:
         An unknown key or axis, a per-axis value of the wrong length, or
         settle_s not positive.
     """
-    _check_keys(table, {"rate_um_per_s", "settle_um", "settle_s", "walk_um_per_sqrt_s", "signed"})
+    _check_keys(table, {"rate_um_per_s", "settle_um", "settle_s", "walk_um_per_sqrt_s", "signed", "poly_um"})
     axes = _axes(table, config)
     settle_s = float(table.get("settle_s", 30.0))
     if settle_s <= 0:
         raise InputError("effect drift: settle_s must be positive")
     return Drift(axes, _per_axis(table, "rate_um_per_s", 0.003, len(axes)),
                  _per_axis(table, "settle_um", 0.05, len(axes)), settle_s,
-                 _per_axis(table, "walk_um_per_sqrt_s", 0.001, len(axes)), bool(table.get("signed", False)))
+                 _per_axis(table, "walk_um_per_sqrt_s", 0.001, len(axes)), bool(table.get("signed", False)),
+                 tuple(float(c) for c in table.get("poly_um", ())))
 
 
 def make_play(table: Mapping[str, Any], config: RigConfig) -> Play:
@@ -571,10 +695,35 @@ def make_play(table: Mapping[str, Any], config: RigConfig) -> Play:
     return Play(axes, _per_axis(table, "half_width_um", 0.2, len(axes)))
 
 
+def make_sensor(table: Mapping[str, Any], config: RigConfig) -> Sensor:
+    """The sensor-nonlinearity effect of an ``[[effects]]`` table.
+
+    Parameters
+    ----------
+    table : mapping
+        The ``[[effects]]`` table: ``type``, optional ``axes`` (output names,
+        default all), ``enabled`` and ``cubic_fraction`` (default 0.02).
+    config : RigConfig
+        The rig (its outputs and D).
+
+    Returns
+    -------
+    Sensor
+
+    Raises
+    ------
+    InputError
+        An unknown key or axis, a per-axis value of the wrong length.
+    """
+    _check_keys(table, {"cubic_fraction"})
+    axes = _axes(table, config)
+    return Sensor(axes, _per_axis(table, "cubic_fraction", 0.02, len(axes)), config.params.D)
+
+
 #: The one registry of effect types, by the ``type`` key of an ``[[effects]]``
 #: table; rigs, augmented models and diagnose all read it.
 EFFECTS: dict[str, EffectFactory] = {"creep": make_creep, "dynamics": make_dynamics, "asymmetry": make_asymmetry,
-                                     "drift": make_drift, "play": make_play}
+                                     "drift": make_drift, "play": make_play, "sensor": make_sensor}
 
 
 def build_effects(tables: Sequence[Mapping[str, Any]], config: RigConfig, *,

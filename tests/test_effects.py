@@ -186,3 +186,101 @@ def test_one_registry_serves_rigs_and_augmented_models():
         assert np.all(Y == 0.0)
     finally:
         del effects.EFFECTS["offset"]
+
+
+# ---- forms beyond the defaults (the blind scenarios draw them, so that no candidate mirrors the rig exactly)
+
+def _effect(table: str):
+    from mbwpipe.effects import build_effects
+
+    cfg = parse_rig(with_effects(table))
+    (eff,) = build_effects(cfg.effects, cfg)
+    return eff, cfg
+
+
+def test_creep_driven_by_the_output_follows_y_not_du():
+    eff, cfg = _effect('[[effects]]\ntype = "creep"\naxes = ["x"]\ngain_per_decade = 0.02\ndriver = "output"\n'
+                       "time_constants_s = [1.0]")
+    t = np.linspace(0, 20, 2001)
+    U = np.zeros((t.size, 3))
+    Y = np.zeros((t.size, 3))
+    Y[t >= 1.0, 0] = 10.0  # a displacement step that no voltage explains
+    out = eff.apply(t, U, Y, np.random.default_rng(0))
+    # the element settles to gain x the step on x (e^-19 of the way left), and leaves y, z alone
+    assert out[-1, 0] == pytest.approx(10.0 * 1.02, rel=1e-6)
+    np.testing.assert_array_equal(out[:, 1:], 0.0)
+
+
+def test_log_creep_law_grows_by_gamma_per_decade():
+    gamma = 0.02
+    eff, _ = _effect(f'[[effects]]\ntype = "creep"\naxes = ["x"]\ngain_per_decade = {gamma}\nlaw = "log"')
+    t = np.concatenate([[0.0], np.geomspace(1e-3, 1e3, 4000)])
+    U = np.zeros((t.size, 3))
+    U[1:, 0] = 100.0  # a step at t = 0
+    out = eff.apply(t, U, np.zeros((t.size, 3)), np.random.default_rng(0))
+    drive = 0.1663 * 100.0
+    at = lambda s: np.interp(s, t, out[:, 0]) / drive
+    for a, b in ((0.1, 1.0), (1.0, 10.0), (10.0, 100.0)):
+        assert at(b) - at(a) == pytest.approx(gamma, rel=0.15)
+
+
+def test_second_mode_shares_the_dc_gain():
+    eff, _ = _effect('[[effects]]\ntype = "dynamics"\naxes = ["x"]\nmode_hz = 800.0\namplifier_hz = 0.0\n'
+                     "mode2_hz = 2500.0\ndamping2 = 0.03\nweight2 = 0.4")
+    t = np.arange(0, 0.2, 1e-4)
+    Y = np.zeros((t.size, 3))
+    Y[t >= 0.01, 0] = 1.0
+    out = eff.apply(t, np.zeros((t.size, 3)), Y, np.random.default_rng(0))
+    assert out[-1, 0] == pytest.approx(1.0, abs=1e-3)  # unit DC gain in total
+    spec = np.abs(np.fft.rfft(np.diff(out[:, 0])))
+    f = np.fft.rfftfreq(t.size - 1, 1e-4)
+    peaks = [f[np.argmax(np.where((f > lo) & (f < hi), spec, 0))] for lo, hi in ((500, 1200), (1800, 3500))]
+    assert peaks[0] == pytest.approx(800, rel=0.05) and peaks[1] == pytest.approx(2500, rel=0.05)
+    single, _ = _effect('[[effects]]\ntype = "dynamics"\naxes = ["x"]\nmode_hz = 800.0\namplifier_hz = 0.0\n'
+                        "mode2_hz = 2500.0\nweight2 = 0.0")
+    plain, _ = _effect('[[effects]]\ntype = "dynamics"\naxes = ["x"]\nmode_hz = 800.0\namplifier_hz = 0.0')
+    rng = np.random.default_rng(0)
+    np.testing.assert_array_equal(single.apply(t, np.zeros((t.size, 3)), Y, rng), plain.apply(t, None, Y, rng))
+
+
+@pytest.mark.parametrize("driver,power", [("input", 3), ("output", 2)])
+def test_asymmetry_forms(driver, power):
+    eff, cfg = _effect(f'[[effects]]\ntype = "asymmetry"\naxes = ["y"]\neven_fraction = 0.05\ndriver = "{driver}"\n'
+                       f"power = {power}")
+    rng = np.random.default_rng(1)
+    U = rng.uniform(-200, 200, (50, 3))
+    Y = rng.uniform(-30, 30, (50, 3))
+    out = eff.apply(np.arange(50.0), U, Y, rng)
+    D = cfg.params.D
+    s = np.sum(np.abs(D[1])) * 200.0
+    x = (U @ D.T)[:, 1] if driver == "input" else Y[:, 1]
+    # (out - Y) cancels digits of Y (~30 µm): an absolute tolerance of a few ulps of Y
+    np.testing.assert_allclose(out[:, 1] - Y[:, 1], 0.05 * s * np.abs(x / s) ** power, rtol=1e-12, atol=1e-13)
+    np.testing.assert_array_equal(out[:, [0, 2]], Y[:, [0, 2]])
+
+
+def test_polynomial_drift_and_sensor_nonlinearity():
+    drift, _ = _effect('[[effects]]\ntype = "drift"\naxes = ["z"]\nrate_um_per_s = 0.0\nsettle_um = 0.0\n'
+                       "walk_um_per_sqrt_s = 0.0\nsigned = true\npoly_um = [0.3, -0.1]")
+    t = np.linspace(5.0, 15.0, 101)
+    out = drift.apply(t, np.zeros((101, 3)), np.zeros((101, 3)), np.random.default_rng(0))
+    x = (t - 5.0) / 10.0
+    np.testing.assert_allclose(out[:, 2], 0.3 * x**2 - 0.1 * x**3, atol=1e-15)
+    sensor, cfg = _effect('[[effects]]\ntype = "sensor"\naxes = ["x"]\ncubic_fraction = 0.03')
+    Y = np.linspace(-40, 40, 9)[:, None] * np.ones((1, 3))
+    out = sensor.apply(np.arange(9.0), np.zeros((9, 3)), Y, np.random.default_rng(0))
+    s = np.sum(np.abs(cfg.params.D[0])) * 200.0
+    np.testing.assert_allclose(out[:, 0], Y[:, 0] + 0.03 * s * (Y[:, 0] / s) ** 3, rtol=1e-12)
+    np.testing.assert_allclose(out[:, 0], -out[::-1, 0], atol=1e-12)  # odd: not an asymmetry
+
+
+@pytest.mark.parametrize("table,message", [
+    ('type = "creep"\ndriver = "sideways"', "driver must be input or output"),
+    ('type = "creep"\nlaw = "log"\ntime_constants_s = [1.0]', "sets its own time constants"),
+    ('type = "asymmetry"\npower = 4', "power 2 or 3"),
+    ('type = "dynamics"\nmode2_hz = 6000.0', "Nyquist"),
+    ('type = "dynamics"\nmode2_hz = 900.0\nweight2 = 1.5', "weight2"),
+])
+def test_bad_effect_forms_are_refused(table, message):
+    with pytest.raises(InputError, match=message):
+        _effect("[[effects]]\n" + table)
