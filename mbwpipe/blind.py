@@ -1,11 +1,18 @@
-"""blind: the diagnosis checked on scenarios whose effect is withheld.
+"""blind: the diagnosis checked on scenarios whose effects are withheld.
 
-Each trial draws a scenario (:mod:`mbwpipe.scenario`), records the standard
-suite with the effect withheld, identifies the classical model and
-diagnoses; only then is the sealed truth read, by the scorer.  Right
-verdicts: the effect's name for a library effect, ``none`` for no effect,
-``unexplained`` for the open-set effect (``play``).  Trials run in parallel
-processes on the available cores.
+Each trial draws a scenario (:mod:`mbwpipe.scenario`, campaign ``single``
+or ``compound``), records the standard suite with the effects withheld,
+identifies the classical model and diagnoses; only then is the sealed truth
+read, by the scorer.  A trial is *exact* when the library effects the
+diagnosis names (``verdict.effects``) are exactly the library effects
+hidden; open-set effects (``play``, ``sensor``) must never get a known name,
+so an open-set effect alone is exact with the verdict ``none`` or
+``unexplained``.  The score (:func:`score`) counts, per library effect,
+precision and recall; exact-set accuracy over all trials, over the
+single-effect and over the compound ones; false alarms on scenarios with
+no effect at all; open-set effects named as known ones; and the held-out
+shrinkage per effect class on the axes that effect acts on.  Trials run in
+parallel processes on the available cores.
 """
 
 from __future__ import annotations
@@ -21,55 +28,48 @@ from .errors import InputError
 from .formats.blind import BlindResult
 
 
-def expected_verdict(effect: str) -> str:
-    """The right verdict for a scenario's true effect: ``unexplained`` for an open-set effect, else the effect.
+def named_effects(verdict: dict[str, Any]) -> list[str]:
+    """The library effects a verdict names (``none`` and ``unexplained`` are not effects).
 
     Parameters
     ----------
-    effect : str
-        The truth's effect: ``none``, a library effect or an open-set one (``play``).
+    verdict : dict
+        A diagnosis verdict (``effect``, ``effects``).
 
     Returns
     -------
-    str
-        The verdict a right diagnosis gives.
+    list of str
+        In the verdict's order.
     """
-    from .scenario import OPEN_SET
+    from .scenario import LIBRARY
 
-    return "unexplained" if effect in OPEN_SET else effect
+    return [e for e in verdict.get("effects", [verdict["effect"]]) if e in LIBRARY]
 
 
-def run_trial(seed: int, suite: str = "standard") -> dict[str, Any]:
+def run_trial(seed: int, suite: str = "standard", campaign: str = "single") -> dict[str, Any]:
     """One blind trial: the diagnoser sees only the recording; the truth is compared afterwards.
 
     Parameters
     ----------
     seed : int
-        The scenario's seed (:func:`mbwpipe.scenario.draw`), >= 0.
+        The scenario's seed, >= 0.
     suite : str, optional
         The protocol suite the scenario is recorded with.
+    campaign : str, optional
+        ``single`` or ``compound`` (:func:`mbwpipe.scenario.draw_campaign`).
 
     Returns
     -------
     dict
-        ``seed``; ``truth`` (``effect``, ``axes``, ``magnitude``); ``verdict``
-        (``effect``, ``effects``, ``axes``); ``right`` (the verdict's effect
-        is :func:`expected_verdict` of the truth's); and
-        ``heldout_shrinkage_truth_axes``, the mean held-out shrinkage over
-        the truth's axes (None when it has none).
-
-    Raises
-    ------
-    InputError
-        A negative seed or an unknown suite.
-    IdentificationError
-        The classical model cannot be identified from the recording.
+        ``seed``; ``truth`` (``effects``: type, variant, axes, magnitude of each); ``verdict`` (``effect``,
+        ``effects``, ``axes``); ``exact`` (the library effects named are those hidden); and
+        ``heldout_shrinkage``, per hidden effect type its mean held-out shrinkage over its axes.
     """
     from .diagnose import diagnose
     from .identify import identify
-    from .scenario import draw, record
+    from .scenario import draw_campaign, record
 
-    sc = draw(seed)
+    sc = draw_campaign(seed, campaign)
     rec = record(sc, suite=suite)
     # --- the diagnosing side: recording only ---
     params = identify(rec).params
@@ -77,19 +77,25 @@ def run_trial(seed: int, suite: str = "standard") -> dict[str, Any]:
     # --- the scoring side ---
     truth = sc.truth()
     verdict = gap.verdict
-    axes = list(truth.axes)
-    shrink = [gap.heldout["shrinkage"][a] for a in axes] if axes else []
+    from .scenario import LIBRARY
+
+    hidden = {t for t in truth.types if t in LIBRARY}
+    shrink = {e["type"]: float(np.mean([gap.heldout["shrinkage"][a] for a in e["axes"]])) for e in truth.effects}
     return {
         "seed": seed,
-        "truth": {"effect": truth.effect, "axes": axes, "magnitude": truth.magnitude},
+        "truth": {"effects": [dict(e) for e in truth.effects]},
         "verdict": {"effect": verdict["effect"], "effects": verdict["effects"], "axes": verdict["axes"]},
-        "right": verdict["effect"] == expected_verdict(truth.effect),
-        "heldout_shrinkage_truth_axes": float(np.mean(shrink)) if shrink else None,
+        "exact": set(named_effects(verdict)) == hidden,
+        "heldout_shrinkage": shrink,
     }
 
 
+def _ratio(num: int, den: int) -> float | None:
+    return num / den if den else None
+
+
 def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Confusion matrix, accuracy, false alarms on none, shrinkage, smallest effects detected.
+    """Precision and recall per effect, exact-set accuracy, false alarms, open-set naming, shrinkage.
 
     Parameters
     ----------
@@ -99,52 +105,81 @@ def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``trials`` (their number); ``accuracy`` (share right); ``false_alarms_on_none``
-        (share of the ``none`` scenarios with another verdict) and ``n_none``;
-        ``per_effect`` (trials and right ones per true effect); ``confusion``
-        (true effect -> verdict -> count); ``heldout_shrinkage`` (median,
-        quartiles and values over the trials of a library effect); and
-        ``smallest_detected`` (per effect diagnosed right at least once, the
-        smallest magnitude so diagnosed: key, value, seed).  The shares are None
-        when there is nothing to divide by.
+        ``trials``; ``exact_set`` (fraction of all trials), ``single_effect_exact`` and ``compound_exact``
+        (over trials with one, and with two or more, library effects) with their counts; ``per_effect`` (per
+        library effect: ``trials``, ``recall``, ``precision``); ``false_alarms_on_none`` (trials without any
+        effect whose verdict is not ``none``) and ``n_none``; ``open_set_named_known`` (trials with an open-set
+        effect where a library effect not hidden is named) and ``n_open_set``; ``heldout_shrinkage`` (median,
+        quartiles and values over hidden library effects, and the median per class); ``confusion`` (trials with
+        at most one hidden effect: truth -> dominant verdict); ``smallest_detected`` per effect.
     """
     from .diagnose import VERDICTS
-    from .scenario import CHOICES
+    from .scenario import LIBRARY, OPEN_SET
 
-    confusion = {t: {v: 0 for v in VERDICTS} for t in CHOICES}
-    for tr in trials:
-        confusion[tr["truth"]["effect"]][tr["verdict"]["effect"]] += 1
     n = len(trials)
-    right = sum(tr["right"] for tr in trials)
-    nones = [tr for tr in trials if tr["truth"]["effect"] == "none"]
-    alarms = sum(tr["verdict"]["effect"] != "none" for tr in nones)
-    real = [tr["heldout_shrinkage_truth_axes"] for tr in trials
-            if tr["truth"]["effect"] not in ("none", "play") and tr["heldout_shrinkage_truth_axes"] is not None]
-    smallest: dict[str, Any] = {}
+    hidden = [[e["type"] for e in tr["truth"]["effects"]] for tr in trials]
+    lib = [{t for t in h if t in LIBRARY} for h in hidden]
+    named = [set(named_effects(tr["verdict"])) for tr in trials]
+    per_effect = {}
+    for e in LIBRARY:
+        tp = sum(e in h and e in p for h, p in zip(lib, named))
+        fn = sum(e in h and e not in p for h, p in zip(lib, named))
+        fp = sum(e not in h and e in p for h, p in zip(lib, named))
+        per_effect[e] = {"trials": tp + fn, "recall": _ratio(tp, tp + fn), "precision": _ratio(tp, tp + fp),
+                         "false_named": fp}
+    single = [tr for tr, h in zip(trials, lib) if len(h) == 1]
+    compound = [tr for tr, h in zip(trials, lib) if len(h) >= 2]
+    nones = [tr for tr, h in zip(trials, hidden) if not h]
+    opens = [(tr, h, p) for tr, h, p, full in zip(trials, lib, named, hidden) if set(full) & set(OPEN_SET)]
+    shrink: dict[str, list[float]] = {e: [] for e in LIBRARY}
     for tr in trials:
-        eff = tr["truth"]["effect"]
-        if tr["right"] and tr["truth"]["magnitude"]:
-            (key, val), = tr["truth"]["magnitude"].items()
-            if eff not in smallest or val < smallest[eff]["value"]:
-                smallest[eff] = {"key": key, "value": val, "seed": tr["seed"]}
-    per_effect = {t: {"trials": sum(row.values()), "right": row[expected_verdict(t)]} for t, row in confusion.items()}
+        for e, v in tr["heldout_shrinkage"].items():
+            if e in LIBRARY:
+                shrink[e].append(float(v))
+    values = [v for e in LIBRARY for v in shrink[e]]
+    kinds = ("none", *LIBRARY, *OPEN_SET)
+    confusion = {t: {v: 0 for v in VERDICTS} for t in kinds}
+    for tr, h in zip(trials, hidden):
+        if len(h) <= 1:
+            confusion[h[0] if h else "none"][tr["verdict"]["effect"]] += 1
+    smallest: dict[str, Any] = {}
+    for tr, p in zip(trials, named):
+        for e in tr["truth"]["effects"]:
+            if e["type"] in p:
+                (key, val), = e["magnitude"].items()
+                size = float(np.max(np.abs(val))) if isinstance(val, list) else float(val)
+                if e["type"] not in smallest or size < smallest[e["type"]]["value"]:
+                    smallest[e["type"]] = {"key": key, "value": size, "variant": e["variant"], "seed": tr["seed"]}
     return {
         "trials": n,
-        "accuracy": right / n if n else None,
-        "false_alarms_on_none": alarms / len(nones) if nones else None,
-        "n_none": len(nones),
+        "exact_set": _ratio(sum(tr["exact"] for tr in trials), n),
+        "single_effect_exact": _ratio(sum(tr["exact"] for tr in single), len(single)),
+        "n_single_effect": len(single),
+        "compound_exact": _ratio(sum(tr["exact"] for tr in compound), len(compound)),
+        "n_compound": len(compound),
         "per_effect": per_effect,
-        "confusion": confusion,
+        "false_alarms_on_none": _ratio(sum(tr["verdict"]["effect"] != "none" for tr in nones), len(nones)),
+        "n_none": len(nones),
+        "open_set_named_known": _ratio(sum(bool(p - h) for _, h, p in opens), len(opens)),
+        "n_open_set": len(opens),
         "heldout_shrinkage": {
-            "median": float(np.median(real)) if real else None,
-            "quartiles": [float(np.percentile(real, 25)), float(np.percentile(real, 75))] if real else None,
-            "values": [float(x) for x in real],
+            "median": float(np.median(values)) if values else None,
+            "quartiles": [float(np.percentile(values, 25)), float(np.percentile(values, 75))] if values else None,
+            "values": values,
+            "median_per_effect": {e: float(np.median(v)) if v else None for e, v in shrink.items()},
         },
+        "confusion": confusion,
         "smallest_detected": smallest,
     }
 
 
-def blind(trials: int, *, start: int = 0, jobs: int = 0, suite: str = "standard",
+def _line(res: dict[str, Any]) -> str:
+    truth = "+".join(e["type"] for e in res["truth"]["effects"]) or "none"
+    named = "+".join(res["verdict"]["effects"])
+    return f"trial {res['seed']}: {truth} -> {named}{'' if res['exact'] else '  (not exact)'}"
+
+
+def blind(trials: int, *, start: int = 0, jobs: int = 0, suite: str = "standard", campaign: str = "compound",
           progress: Callable[[str], None] | None = None) -> BlindResult:
     """Run ``trials`` blind trials with seeds start, start+1, ... on ``jobs`` processes (0: all cores).
 
@@ -153,14 +188,15 @@ def blind(trials: int, *, start: int = 0, jobs: int = 0, suite: str = "standard"
     trials : int
         Number of scenarios, >= 1.
     start : int, optional
-        Seed of the first scenario, >= 0.
+        First seed, >= 0.
     jobs : int, optional
-        Worker processes (spawned); 0 for one per core.  With one worker or
-        one trial, the trials run in this process.
+        Worker processes; 0 uses every core.
     suite : str, optional
-        The protocol suite every scenario is recorded with.
+        The protocol suite of every scenario.
+    campaign : str, optional
+        ``compound`` (0-3 effects in drawn forms, the default) or ``single`` (:mod:`mbwpipe.scenario`).
     progress : callable, optional
-        Called with one line per finished trial (true effect -> verdict).
+        Called with one line per finished trial (hidden effects -> named effects).
 
     Returns
     -------
@@ -170,26 +206,31 @@ def blind(trials: int, *, start: int = 0, jobs: int = 0, suite: str = "standard"
     Raises
     ------
     InputError
-        ``trials`` < 1, ``jobs`` < 0 or ``start`` < 0, or an unknown suite.
+        ``trials`` < 1, ``jobs`` < 0 or ``start`` < 0, or an unknown suite or campaign.
     IdentificationError
         A scenario whose classical model cannot be identified.
     """
+    from .scenario import CAMPAIGNS
+
     if trials < 1 or jobs < 0 or start < 0:
         raise InputError(f"blind needs trials >= 1, jobs >= 0 and start >= 0, got {trials}, {jobs}, {start}")
+    if campaign not in CAMPAIGNS:
+        raise InputError(f"campaign must be one of {', '.join(CAMPAIGNS)}, got {campaign!r}")
     seeds = list(range(start, start + trials))
     workers = jobs or os.cpu_count() or 1
     results: list[dict[str, Any]] = []
     if workers == 1 or trials == 1:
         for s in seeds:
-            results.append(run_trial(s, suite))
+            results.append(run_trial(s, suite, campaign))
             if progress:
-                progress(f"trial {s}: {results[-1]['truth']['effect']} -> {results[-1]['verdict']['effect']}")
+                progress(_line(results[-1]))
     else:
         import multiprocessing as mp
 
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-            for res in pool.map(run_trial, seeds, [suite] * len(seeds)):
+            for res in pool.map(run_trial, seeds, [suite] * len(seeds), [campaign] * len(seeds)):
                 results.append(res)
                 if progress:
-                    progress(f"trial {res['seed']}: {res['truth']['effect']} -> {res['verdict']['effect']}")
-    return BlindResult(suite=suite, seeds=(start, start + trials - 1), score=score(results), trials=tuple(results))
+                    progress(_line(res))
+    return BlindResult(suite=suite, campaign=campaign, seeds=(start, start + trials - 1), score=score(results),
+                       trials=tuple(results))

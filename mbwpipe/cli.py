@@ -26,6 +26,7 @@ from ._lsq import SolverName
 from .compensate import BaselineName, CompensatorName, LoopName, OnSaturation
 from .errors import InputError, MbwpipeError
 from .identify import InitialState, Method
+from .scenario import Campaign
 
 
 class _OneLineErrors(TyperGroup):
@@ -422,17 +423,19 @@ def scenario(
     truth: Annotated[Path, typer.Option("--truth", help="Sealed truth to write (.json), for a scorer only.")],
     suite: Annotated[str, typer.Option("--suite", help="Protocol suite: paper, standard, multisine or unipolar "
                                          "(mbwpipe.protocols).")] = "standard",
+    campaign: Annotated[Campaign, typer.Option("--campaign", help="single (one effect, default forms) or compound "
+                                               "(0-3 effects in drawn forms).")] = "single",
     rrd: Rrd = None,
     quiet: Quiet = False,
 ) -> None:
     """Draw a blind-test rig scenario from a seed: the recording and, apart, its sealed truth."""
     from ._io import atomic_output, to_json
     from .formats.truth import truth_document
-    from .scenario import draw, record
+    from .scenario import draw_campaign, record
 
     if output.resolve() == truth.resolve():
         raise InputError("--output and --truth must be different files")
-    sc = draw(seed)
+    sc = draw_campaign(seed, campaign)
     rec = record(sc, suite=suite)
     with atomic_output(truth) as fh:
         _write_with_rrd(output, rrd, rec)
@@ -491,6 +494,9 @@ def blind(
     output: Annotated[Path, typer.Option("--output", "-o", help="Scores and trials to write (.json).")],
     report: Annotated[Path | None, typer.Option("--report", help="Markdown report to write.")] = None,
     start: Annotated[int, typer.Option("--start", help="First scenario seed.")] = 0,
+    campaign: Annotated[Campaign, typer.Option("--campaign", help="compound (0-3 effects at once, in forms drawn "
+                                               "from several variants) or single (one effect, default forms).")
+                        ] = "compound",
     jobs: Annotated[int, typer.Option("--jobs", help="Parallel processes (0: all cores).")] = 0,
     quiet: Quiet = False,
 ) -> None:
@@ -500,13 +506,14 @@ def blind(
     from .formats.blind import blind_document
     from .reports import blind_markdown
 
-    res = run(trials, start=start, jobs=jobs, progress=_say(quiet))
+    res = run(trials, start=start, jobs=jobs, campaign=campaign, progress=_say(quiet))
     write_all_atomic([(output, to_json(blind_document(res)).encode())]
                      + ([(report, blind_markdown(res).encode())] if report is not None else []))
     s = res.score
     med = s["heldout_shrinkage"]["median"]
     fa = s["false_alarms_on_none"]
-    typer.echo(f"{output}: {s['trials']} trials, {100 * s['accuracy']:.0f} % right, false alarms on none "
+    exact = s["exact_set"]
+    typer.echo(f"{output}: {s['trials']} trials, exact set named {100 * exact:.0f} %, false alarms on none "
                f"{'-' if fa is None else f'{100 * fa:.0f} %'}, median held-out shrinkage "
                f"{'-' if med is None else f'{100 * med:.0f} %'}")
 

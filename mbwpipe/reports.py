@@ -153,16 +153,26 @@ def blind_markdown(b: BlindResult) -> str:
     """
     result = blind_document(b)
     s = result["score"]
+    pct = lambda v, n=None: "–" if v is None else f"{100 * v:.0f} %" + ("" if n is None else f" of {n}")
     L = ["# mbwpipe blind check of the diagnosis", "",
-         f"{s['trials']} scenarios (seeds {result['seeds'][0]}-{result['seeds'][1]}), suite `{result['suite']}`.", "",
-         f"- verdicts right: {100 * s['accuracy']:.0f} %",
-         "- false alarms on `none`: " + ("no none trial" if s["false_alarms_on_none"] is None else
-                                          f"{100 * s['false_alarms_on_none']:.0f} % of {s['n_none']}")]
+         f"{s['trials']} scenarios (seeds {result['seeds'][0]}-{result['seeds'][1]}), campaign "
+         f"`{result['campaign']}`, suite `{result['suite']}`.", "",
+         f"- exact set of effects named: {pct(s['exact_set'], s['trials'])}; single effects "
+         f"{pct(s['single_effect_exact'], s['n_single_effect'])}, compound {pct(s['compound_exact'], s['n_compound'])}",
+         f"- false alarms on no effect: {pct(s['false_alarms_on_none'], s['n_none'])}",
+         f"- open-set effects given a known name: {pct(s['open_set_named_known'], s['n_open_set'])}"]
     hs = s["heldout_shrinkage"]
     if hs["median"] is not None:
-        L.append(f"- held-out shrinkage when the effect is real: median {100 * hs['median']:.0f} %, quartiles "
-                 f"{100 * hs['quartiles'][0]:.0f}-{100 * hs['quartiles'][1]:.0f} %")
-    L += ["", "## Confusion matrix (rows: truth, columns: verdict)", ""]
+        L.append(f"- held-out shrinkage on the axes of each hidden effect: median {100 * hs['median']:.0f} %, "
+                 f"quartiles {100 * hs['quartiles'][0]:.0f}-{100 * hs['quartiles'][1]:.0f} %")
+    L += ["", "## Per effect", "", "| effect | trials | recall | precision | named where absent | held-out shrinkage "
+          "(median) |", "|---|---:|---:|---:|---:|---:|"]
+    for eff, v in s["per_effect"].items():
+        med = hs["median_per_effect"].get(eff)
+        L.append(f"| {eff} | {v['trials']} | {pct(v['recall'])} | {pct(v['precision'])} | {v['false_named']} | "
+                 f"{pct(med)} |")
+    L += ["", "## Confusion matrix of the trials with at most one hidden effect (rows: truth, columns: dominant "
+          "verdict)", ""]
     cols = list(next(iter(s["confusion"].values())).keys())
     L.append("| truth | " + " | ".join(cols) + " |")
     L.append("|---|" + "---:|" * len(cols))
@@ -170,5 +180,5 @@ def blind_markdown(b: BlindResult) -> str:
         L.append(f"| {t} | " + " | ".join(str(row[c]) for c in cols) + " |")
     L += ["", "## Smallest effect detected", ""]
     for eff, v in s["smallest_detected"].items():
-        L.append(f"- {eff}: {v['key']} = {v['value']:.4g} (seed {v['seed']})")
+        L.append(f"- {eff}: {v['key']} = {v['value']:.4g} ({v['variant']}, seed {v['seed']})")
     return "\n".join(L) + "\n"

@@ -45,15 +45,17 @@ $(OUT)/gap.json: $(OUT)/characterization.mcap $(OUT)/params.json
 
 $(OUT)/gap.md $(OUT)/augmented.json: $(OUT)/gap.json
 
-# The blind check of the diagnosis: scenarios with withheld effects
-BLIND_TRIALS ?= 30
+# The blind check of the diagnosis: scenarios with withheld effects (compound: 0-3 effects at once, in
+# forms drawn from several variants; BLIND_CAMPAIGN=single for one effect in the rig's default forms)
+BLIND_TRIALS ?= 60
+BLIND_CAMPAIGN ?= compound
 BLIND_OUT ?= recordings/blind
 .PHONY: blind
 blind: $(BLIND_OUT)/blind.json
-	@sed -n '3,7p' $(BLIND_OUT)/blind.md
+	@sed -n '3,8p' $(BLIND_OUT)/blind.md
 
 $(BLIND_OUT)/blind.json: $(STAMP) $(SOURCES)
-	$(MBW) blind --trials $(BLIND_TRIALS) -o $@ --report $(BLIND_OUT)/blind.md
+	$(MBW) blind --trials $(BLIND_TRIALS) --campaign $(BLIND_CAMPAIGN) -o $@ --report $(BLIND_OUT)/blind.md
 
 # Views for the rerun viewer (rerun FILE.rrd): loops, signals, runs, the scan, the diagnosis
 .PHONY: views

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from mbwpipe import BoucWenParams, simulate
 from mbwpipe.augmented import simulate_augmented
-from mbwpipe.blind import expected_verdict, run_trial, score
+from mbwpipe.blind import run_trial, score
 from mbwpipe.characterize import characterize
 from mbwpipe.cli import app
 from mbwpipe.diagnose import VERDICTS, diagnose
@@ -23,7 +23,7 @@ from mbwpipe.formats.recording import Recording
 from mbwpipe.formats.rig import load_rig, parse_rig
 from mbwpipe.identify import identify
 from mbwpipe.ingest import ingest
-from mbwpipe.scenario import draw, record
+from mbwpipe.scenario import OPEN_SET, draw, record
 
 
 @functools.cache
@@ -40,7 +40,8 @@ def diagnosed(seed):
 def test_verdicts_on_scenarios(seed):
     sc, _, _, d = diagnosed(seed)
     v = d.gap.verdict
-    assert v["effect"] == expected_verdict(sc.effect), (sc.effect, sc.axes, v)
+    expected = "unexplained" if sc.effect in OPEN_SET else sc.effect  # an open-set effect has no known name
+    assert v["effect"] == expected, (sc.effect, sc.axes, v)
     if sc.effect in ("creep", "dynamics", "asymmetry", "drift"):
         assert set(v["axes"]) <= {"x", "y", "z"} and set(sc.axes) & set(v["axes"])
         shrink = np.mean([d.gap.heldout["shrinkage"][a] for a in sc.axes])
@@ -111,22 +112,39 @@ def test_mismatched_params():
         diagnose(rec, BoucWenParams(D=[[0.1]], A=[[0.03]], B=[[0.005]], Gamma=[[0.0]]))
 
 
+def _trial(seed, hidden, named, shrink=None):
+    effects = [{"type": t, "variant": "v", "axes": ["x"], "magnitude": {"m": m}} for t, m in hidden]
+    lib = {t for t, _ in hidden} - {"play", "sensor"}
+    verdict_effects = named or ["none"]
+    return {"seed": seed, "truth": {"effects": effects},
+            "verdict": {"effect": verdict_effects[0], "effects": verdict_effects, "axes": ["x"]},
+            "exact": set(named) - {"none", "unexplained"} == lib, "heldout_shrinkage": shrink or {}}
+
+
 def test_score_by_hand():
     trials = [
-        {"seed": 0, "truth": {"effect": "none", "axes": [], "magnitude": {}}, "verdict": {"effect": "none"},
-         "right": True, "heldout_shrinkage_truth_axes": None},
-        {"seed": 1, "truth": {"effect": "none", "axes": [], "magnitude": {}}, "verdict": {"effect": "creep"},
-         "right": False, "heldout_shrinkage_truth_axes": None},
-        {"seed": 2, "truth": {"effect": "creep", "axes": ["x"], "magnitude": {"gain_per_decade": 0.01}},
-         "verdict": {"effect": "creep"}, "right": True, "heldout_shrinkage_truth_axes": 0.8},
-        {"seed": 3, "truth": {"effect": "play", "axes": ["x"], "magnitude": {"half_width_um": 0.2}},
-         "verdict": {"effect": "unexplained"}, "right": True, "heldout_shrinkage_truth_axes": 0.0},
+        _trial(0, [], []),                                                       # none, right
+        _trial(1, [], ["creep"]),                                                # a false alarm
+        _trial(2, [("creep", 0.01)], ["creep"], {"creep": 0.8}),                 # single, exact
+        _trial(3, [("play", 0.2)], ["unexplained"], {"play": 0.0}),              # open set alone, exact
+        _trial(4, [("creep", 0.02), ("drift", 0.005)], ["creep"], {"creep": 0.6, "drift": 0.1}),  # drift missed
+        _trial(5, [("asymmetry", 0.05), ("sensor", 0.03)], ["asymmetry", "dynamics"], {"asymmetry": 0.9}),
     ]
     s = score(trials)
-    assert s["accuracy"] == 0.75 and s["false_alarms_on_none"] == 0.5
+    assert s["trials"] == 6 and s["exact_set"] == 4 / 6
+    assert s["single_effect_exact"] == 1 / 2 and s["n_single_effect"] == 2  # seeds 2 and 5 (sensor is open set)
+    assert s["compound_exact"] == 0.0 and s["n_compound"] == 1
+    assert s["false_alarms_on_none"] == 0.5 and s["n_none"] == 2
+    assert s["open_set_named_known"] == 0.5 and s["n_open_set"] == 2  # seed 5 names dynamics beside the sensor
+    pe = s["per_effect"]
+    assert pe["creep"] == {"trials": 2, "recall": 1.0, "precision": 2 / 3, "false_named": 1}
+    assert pe["drift"]["recall"] == 0.0 and pe["drift"]["precision"] is None
+    assert pe["dynamics"]["trials"] == 0 and pe["dynamics"]["false_named"] == 1
+    hs = s["heldout_shrinkage"]
+    assert sorted(hs["values"]) == [0.1, 0.6, 0.8, 0.9]  # library effects only
+    assert hs["median_per_effect"]["creep"] == 0.7 and hs["median_per_effect"]["dynamics"] is None
     assert s["confusion"]["none"]["creep"] == 1 and s["confusion"]["play"]["unexplained"] == 1
-    assert s["heldout_shrinkage"]["median"] == 0.8  # play is not a "real" library effect
-    assert s["smallest_detected"]["creep"]["value"] == 0.01
+    assert s["smallest_detected"]["creep"]["value"] == 0.01 and "drift" not in s["smallest_detected"]
 
 
 def test_blind_trial_reads_truth_only_after_diagnosis(monkeypatch):
@@ -152,7 +170,7 @@ def test_blind_trial_reads_truth_only_after_diagnosis(monkeypatch):
     assert calls == ["diagnose", "truth"]  # the truth is read once, after the diagnosis
     # the diagnoser saw a recording without the rig file or any trace of the effect
     assert seen[0].rig_config is None and "creep" not in json.dumps(seen[0].provenance)
-    assert tr["truth"]["effect"] == "creep" and tr["right"]
+    assert [e["type"] for e in tr["truth"]["effects"]] == ["creep"] and tr["exact"]
 
 
 def test_blind_result_is_byte_reproducible_and_reads_back(tmp_path):

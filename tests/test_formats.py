@@ -21,12 +21,12 @@ from mbwpipe.formats.rig import load_rig
 
 GOLDEN = Path(__file__).parent / "data" / "golden"
 
-# (module, reader, document builder, golden file, a key every version has)
+# (module, reader, document builder, golden file of the current version, a key every version has)
 JSON_FORMATS = [
     (fmetrics, fmetrics.read_metrics, fmetrics.metrics_document, "metrics_v1.json", "inputs"),
     (fgap, fgap.read_gap, fgap.gap_document, "gap_v1.json", "heldout"),
-    (fblind, fblind.read_blind, fblind.blind_document, "blind_v1.json", "score"),
-    (ftruth, ftruth.read_truth, ftruth.truth_document, "truth_v1.json", "effect"),
+    (fblind, fblind.read_blind, fblind.blind_document, "blind_v2.json", "score"),
+    (ftruth, ftruth.read_truth, ftruth.truth_document, "truth_v2.json", "seed"),
 ]
 
 
@@ -91,6 +91,33 @@ def test_json_format_rejects_newer_other_and_incomplete_files(tmp_path, module, 
     with pytest.raises(FormatError, match="not a JSON"):
         (tmp_path / "broken.json").write_text("{")
         read(tmp_path / "broken.json")
+
+
+def test_every_golden_names_its_format_and_version():
+    for path in GOLDEN.glob("*_v*.json"):
+        body = json.loads(path.read_text(encoding="utf-8"))
+        assert path.stem.endswith(f"_v{body['version']}"), path.name
+    for module, _, _, name, _ in JSON_FORMATS:
+        assert name.endswith(f"_v{module.FORMAT_VERSION}.json")  # the round-trip file is the current version
+        stem = name.rsplit("_v", 1)[0]
+        for v in range(1, module.FORMAT_VERSION + 1):  # and every version a reader reads has its golden file
+            assert (GOLDEN / f"{stem}_v{v}.json").exists(), f"{stem}_v{v}.json"
+
+
+def test_truth_v1_reads_as_one_effect_of_the_single_campaign():
+    t = ftruth.read_truth(GOLDEN / "truth_v1.json")
+    assert t.campaign == "single" and t.types == ("creep",) and t.seed == 4
+    assert t.effects[0]["axes"] == ["p"] and t.effects[0]["magnitude"] == {"gain_per_decade": 0.012}
+    assert ftruth.truth_document(t)["version"] == 2  # written back as today's version
+
+
+def test_blind_v1_reads_rescored():
+    b = fblind.read_blind(GOLDEN / "blind_v1.json")
+    assert b.campaign == "single" and b.seeds == (4, 4)
+    (tr,) = b.trials
+    assert tr["exact"] is True and tr["truth"]["effects"][0]["type"] == "creep"
+    assert tr["heldout_shrinkage"] == {"creep": 0.8}
+    assert b.score["exact_set"] == 1.0 and b.score["per_effect"]["creep"]["recall"] == 1.0
 
 
 def test_gap_without_a_verdict_is_refused(tmp_path):

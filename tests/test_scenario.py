@@ -10,7 +10,9 @@ from typer.testing import CliRunner
 
 from mbwpipe.cli import app
 from mbwpipe.formats.recording import read_recording
-from mbwpipe.scenario import CHOICES, LIBRARY, draw
+from mbwpipe.effects import build_effects
+from mbwpipe.formats.rig import parse_rig
+from mbwpipe.scenario import CHOICES, LIBRARY, OPEN_SET, VARIANTS, draw, draw_compound
 
 
 def test_draws_cover_every_choice_and_are_reproducible():
@@ -36,7 +38,8 @@ def test_recording_withholds_the_effect(tmp_path):
     assert rec.rig_config is None and "effect" not in json.dumps(rec.provenance)
     assert b"creep" not in (tmp_path / "r.mcap").read_bytes()
     truth = json.loads((tmp_path / "t.json").read_text())
-    assert truth["sealed"] is True and truth["effect"] == "creep" and truth["axes"]
+    assert truth["sealed"] is True and truth["version"] == 2 and truth["campaign"] == "single"
+    assert [e["type"] for e in truth["effects"]] == ["creep"] and truth["effects"][0]["axes"]
     assert {e.name for e in rec.experiments} >= {"hold_x", "fast40_z", "multi_u"}
     res2 = runner.invoke(app, ["scenario", "--seed", str(seed), "-o", str(tmp_path / "r2.mcap"),
                                "--truth", str(tmp_path / "t2.json"), "-q"])
@@ -52,3 +55,38 @@ def test_scenario_models_are_perturbed():
     Da, Db = parse_rig(a.rig_text).params.D, parse_rig(b.rig_text).params.D
     assert not np.array_equal(Da, Db)
     np.testing.assert_allclose(Da, parse_rig(draw(1).rig_text).params.D)
+
+
+def test_compound_campaign_draws_sets_variants_and_open_set_effects():
+    drawn = [draw_compound(s) for s in range(120)]
+    assert draw_compound(11).rig_text == drawn[11].rig_text and draw_compound(11).hidden == drawn[11].hidden
+    counts = Counter(sum(e["type"] in LIBRARY for e in d.hidden) for d in drawn)
+    assert set(counts) == {0, 1, 2, 3} and counts[2] + counts[3] > 40
+    variants = Counter((e["type"], e["variant"]) for d in drawn for e in d.hidden)
+    assert set(variants) == {(t, v[0]) for t, vs in VARIANTS.items() for v in vs}  # every variant occurs
+    opens = [d for d in drawn if any(e["type"] in OPEN_SET for e in d.hidden)]
+    assert any(len(d.hidden) == 1 for d in opens) and any(len(d.hidden) > 1 for d in opens)  # alone and beside
+    for d in drawn:
+        cfg = parse_rig(d.rig_text)
+        assert [e.name for e in build_effects(cfg.effects, cfg)] == [e["type"] for e in d.hidden]
+        types = [e["type"] for e in d.hidden]
+        assert len(types) == len(set(types)) and all(e["axes"] for e in d.hidden)
+        assert d.truth().effects == d.hidden and d.campaign == "compound"
+    # most library effects come in a form other than the one the diagnosis candidates mirror
+    default_forms = {("creep", "input, 0.1-100 s"), ("dynamics", "one mode"), ("asymmetry", "input, quadratic"),
+                     ("drift", "ramp")}
+    lib = [(e["type"], e["variant"]) for d in drawn for e in d.hidden if e["type"] in LIBRARY]
+    assert sum(v not in default_forms for v in lib) > 0.6 * len(lib)
+
+
+def test_compound_scenario_on_the_command_line(tmp_path):
+    seed = next(s for s in range(100) if len(draw_compound(s).hidden) >= 2)
+    res = CliRunner().invoke(app, ["scenario", "--seed", str(seed), "--campaign", "compound", "-o",
+                                   str(tmp_path / "r.mcap"), "--truth", str(tmp_path / "t.json"), "-q"])
+    assert res.exit_code == 0, res.output
+    truth = json.loads((tmp_path / "t.json").read_text())
+    assert truth["campaign"] == "compound" and len(truth["effects"]) >= 2
+    assert all(e["type"].encode() not in (tmp_path / "r.mcap").read_bytes() for e in truth["effects"])
+    bad = CliRunner().invoke(app, ["scenario", "--seed", "1", "--campaign", "triple", "-o", str(tmp_path / "x.mcap"),
+                                   "--truth", str(tmp_path / "x.json")])
+    assert bad.exit_code == 2 and "--campaign" in bad.stderr and not (tmp_path / "x.mcap").exists()

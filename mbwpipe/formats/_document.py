@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any, Generic, TypeVar
 
 from .._io import read_json_document, to_json, write_bytes_atomic
@@ -150,10 +151,18 @@ class JsonFormat(Generic[T]):
         The version written, and the newest one read.
     what : str
         The kind of file, in errors (``"metrics"``, ``"diagnosis"``).
+    upgrades : dict of int to callable, optional
+        For each older version v, a function taking a version-v document to a version v+1 one: older files
+        are read through them.
     """
 
-    def __init__(self, cls: type[T], name: str, version: int, what: str) -> None:
+    def __init__(self, cls: type[T], name: str, version: int, what: str,
+                 upgrades: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] | None = None) -> None:
         self.cls, self.name, self.version, self.what = cls, name, version, what
+        self.upgrades = dict(upgrades or {})
+        missing = [v for v in range(1, version) if v not in self.upgrades]
+        if missing:
+            raise ValueError(f"{name}: no upgrade from version(s) {missing}")
 
     def document(self, obj: T) -> dict[str, Any]:
         """The JSON document of ``obj`` (see :func:`document`).
@@ -199,4 +208,11 @@ class JsonFormat(Generic[T]):
         FormatError
             Not a file of this format, a newer version, or missing/unknown keys.
         """
-        return read_document(self.cls, path, self.name, self.version, self.what)
+        p = Path(path)
+        body = read_json_document(p, self.name, self.version, self.what)
+        version = int(body["version"])
+        while version < self.version:
+            body = self.upgrades[version](body)
+            version += 1
+            body["version"] = version
+        return from_document(self.cls, body, p, self.what)

@@ -1,19 +1,23 @@
 """The blind-check file (``mbwpipe.blind``, JSON): scores and trials, its writer and its reader.
 
-Format ``mbwpipe.blind`` version 1 (written by :func:`mbwpipe.blind.blind`)::
+Format ``mbwpipe.blind`` version 2 (written by :func:`mbwpipe.blind.blind`)::
 
     {
-      "format": "mbwpipe.blind", "version": 1, "mbwpipe_version": "...",
-      "suite": "standard", "seeds": [FIRST, LAST],
-      "score": {"trials", "accuracy", "false_alarms_on_none", "n_none", "per_effect", "confusion",
-                "heldout_shrinkage": {"median", "quartiles", "values"}, "smallest_detected"},
-      "trials": [{"seed", "truth": {"effect", "axes", "magnitude"},
-                  "verdict": {"effect", "effects", "axes"}, "right", "heldout_shrinkage_truth_axes"}]
+      "format": "mbwpipe.blind", "version": 2, "mbwpipe_version": "...",
+      "suite": "standard", "campaign": "compound", "seeds": [FIRST, LAST],
+      "score": {"trials", "exact_set", "single_effect_exact", "compound_exact", "per_effect",
+                "false_alarms_on_none", "open_set_named_known", "heldout_shrinkage", "confusion",
+                "smallest_detected", ...},
+      "trials": [{"seed", "truth": {"effects": [{"type", "variant", "axes", "magnitude"}]},
+                  "verdict": {"effect", "effects", "axes"}, "exact", "heldout_shrinkage": {TYPE: value}}]
     }
 
-Fractions are in [0, 1].  The file holds no wall-clock time: the same
-trials give the same bytes.  Readers accept versions up to
-``FORMAT_VERSION`` and reject newer ones.
+Fractions are in [0, 1] (None where nothing was counted).  The file holds
+no wall-clock time: the same trials give the same bytes.  Version 1 (one
+effect per trial: ``truth`` with ``effect``, ``axes``, ``magnitude``;
+``right``; ``heldout_shrinkage_truth_axes``) is read as version 2, its
+trials converted and re-scored by :func:`mbwpipe.blind.score`.  Readers
+accept versions up to ``FORMAT_VERSION`` and reject newer ones.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from .. import __version__
 from ._document import JsonFormat
 
 FORMAT_NAME = "mbwpipe.blind"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -36,6 +40,8 @@ class BlindResult:
     ----------
     suite : str
         The protocol suite each scenario was recorded with.
+    campaign : str
+        ``single`` or ``compound`` (:mod:`mbwpipe.scenario`).
     seeds : tuple of int
         First and last scenario seed.
     score : dict
@@ -48,6 +54,7 @@ class BlindResult:
 
     mbwpipe_version: str = __version__
     suite: str
+    campaign: str
     seeds: tuple[int, int]
     score: dict[str, Any]
     trials: tuple[dict[str, Any], ...]
@@ -61,7 +68,27 @@ class BlindResult:
             raise ValueError("no score")
 
 
-BLIND = JsonFormat(BlindResult, FORMAT_NAME, FORMAT_VERSION, "blind-check")
+def _from_v1(body: dict[str, Any]) -> dict[str, Any]:
+    """A version 1 blind check (one effect per trial) as version 2: trials converted, then re-scored."""
+    from ..blind import score
+
+    trials = []
+    for tr in body.get("trials", []):
+        truth = tr["truth"]
+        hidden = [] if truth["effect"] == "none" else [
+            {"type": truth["effect"], "variant": "default", "axes": truth["axes"], "magnitude": truth["magnitude"]}]
+        shrink = tr.get("heldout_shrinkage_truth_axes")
+        trials.append({"seed": tr["seed"], "truth": {"effects": hidden}, "verdict": tr["verdict"],
+                       "exact": bool(tr["right"]),
+                       "heldout_shrinkage": {} if shrink is None or not hidden else {truth["effect"]: shrink}})
+    out = {k: v for k, v in body.items() if k not in ("score", "trials")}
+    out["campaign"] = "single"
+    out["score"] = score(trials)
+    out["trials"] = trials
+    return out
+
+
+BLIND = JsonFormat(BlindResult, FORMAT_NAME, FORMAT_VERSION, "blind-check", upgrades={1: _from_v1})
 blind_document = BLIND.document
 write_blind = BLIND.write
 read_blind = BLIND.read
