@@ -21,13 +21,13 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# on every core (pytest-xdist); tests of one module stay on one worker so that its cached scenarios are shared
+# on every core (pytest-xdist); tests marked with one xdist_group run on one worker, sharing its cached scenarios
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadscope --durations=10
+	$(BIN)/python -m pytest -q -n auto --dist loadgroup --durations=10
 
 # the same without the end-to-end runs marked slow (a quick check while editing)
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadscope -m "not slow"
+	$(BIN)/python -m pytest -q -n auto --dist loadgroup -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench.py

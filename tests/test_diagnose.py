@@ -26,6 +26,10 @@ from mbwpipe.ingest import ingest
 from mbwpipe.scenario import OPEN_SET, draw, record
 
 
+# one worker runs this module with the tests elsewhere that share its session fixtures (make test: loadgroup)
+pytestmark = pytest.mark.xdist_group("diagnose")
+
+
 @functools.cache
 def diagnosed(seed):
     """The scenario of ``seed``, its recording, the classical model and the diagnosis (computed once a session)."""

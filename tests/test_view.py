@@ -82,6 +82,7 @@ def test_cli_view_and_rrd_options(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("diagnose")  # shares scenario4_chain with tests/test_diagnose.py
 def test_diagnosis_view(tmp_path, scenario4_chain):
     runner = CliRunner()
     run = lambda *a: runner.invoke(app, [str(x) for x in a])
