@@ -135,7 +135,7 @@ def test_score_by_hand():
         _trial(5, [("asymmetry", 0.05), ("sensor", 0.03)], ["asymmetry", "dynamics"], {"asymmetry": 0.9}),
     ]
     s = score(trials)
-    assert s["trials"] == 6 and s["exact_set"] == 4 / 6
+    assert s["trials"] == 6 and s["exact_set"] == 3 / 6  # seeds 0, 2 and 3
     assert s["single_effect_exact"] == 1 / 2 and s["n_single_effect"] == 2  # seeds 2 and 5 (sensor is open set)
     assert s["compound_exact"] == 0.0 and s["n_compound"] == 1
     assert s["false_alarms_on_none"] == 0.5 and s["n_none"] == 2
