@@ -67,7 +67,7 @@ def run_trial(seed: int, suite: str = "standard", campaign: str = "single") -> d
     """
     from .diagnose import diagnose
     from .identify import identify
-    from .scenario import draw_campaign, record
+    from .scenario import LIBRARY, draw_campaign, record
 
     sc = draw_campaign(seed, campaign)
     rec = record(sc, suite=suite)
@@ -77,8 +77,6 @@ def run_trial(seed: int, suite: str = "standard", campaign: str = "single") -> d
     # --- the scoring side ---
     truth = sc.truth()
     verdict = gap.verdict
-    from .scenario import LIBRARY
-
     hidden = {t for t in truth.types if t in LIBRARY}
     shrink = {e["type"]: float(np.mean([gap.heldout["shrinkage"][a] for a in e["axes"]])) for e in truth.effects}
     return {

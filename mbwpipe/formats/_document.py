@@ -52,7 +52,7 @@ def document(obj: Any, format_name: str, version: int) -> dict[str, Any]:
 
 
 def from_document(cls: type[T], body: dict[str, Any], origin: object, what: str) -> T:
-    """The dataclass ``cls`` from a JSON document read by :func:`read_document`.
+    """The dataclass ``cls`` from a parsed JSON document (:meth:`JsonFormat.read`).
 
     Parameters
     ----------
@@ -95,30 +95,6 @@ def from_document(cls: type[T], body: dict[str, Any], origin: object, what: str)
         return cls(**kwargs)
     except (TypeError, ValueError) as exc:
         raise FormatError(f"{origin}: invalid {what} file ({exc})") from None
-
-
-def read_document(cls: type[T], path: str | os.PathLike[str], format_name: str, version: int, what: str) -> T:
-    """Read, check and convert a versioned JSON document (see :func:`from_document`).
-
-    Parameters
-    ----------
-    cls : type
-        The format's dataclass.
-    path : path-like
-        The file.
-    format_name : str
-        Expected ``format`` value.
-    version : int
-        Newest version this reader reads.
-    what : str
-        The kind of file, in errors.
-
-    Returns
-    -------
-    cls instance
-    """
-    p = Path(path)
-    return from_document(cls, read_json_document(p, format_name, version, what), p, what)
 
 
 def write_document(path: str | os.PathLike[str], obj: Any, format_name: str, version: int) -> None:
