@@ -63,7 +63,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from numba import njit
+from numba import njit, types
 
 KERNEL_VERSION = 1
 EPS_SUBSTEP = 0.05
@@ -564,7 +564,7 @@ def _header(n: int, k: int, what: str) -> list[str]:
         "import math",
         "import numpy as np",
         "from numba import njit",
-        "from mbwpipe._kernels import general_step, step_kind, store_sample",
+        "from mbwpipe._kernels import COMP_SIGNATURE, PATH_SIGNATURE, general_step, step_kind, store_sample",
         "",
         "",
     ]
@@ -582,6 +582,18 @@ def _work(n: int, k: int, m: int) -> list[str]:
 
 
 _JIT = f"@njit(**{_NJIT!r})"
+
+# The two entry points are compiled for one signature each, read-only inputs (a writable array converts to it),
+# C-contiguous arrays: a call with writable inputs where another passed read-only ones would otherwise compile
+# the whole kernel a second time (half a minute for a 3x3 shape).
+_IN2 = types.Array(types.float64, 2, "C", readonly=True)
+_IN1 = types.Array(types.float64, 1, "C", readonly=True)
+_OUT2 = types.Array(types.float64, 2, "C")
+PATH_SIGNATURE = types.int64(_IN2, _IN2, _IN2, _IN2, _IN2, _IN1, _OUT2, _OUT2)
+COMP_SIGNATURE = types.boolean(_IN2, _IN2, _IN2, _IN2, _IN2, _IN2, _IN1, _IN1, types.boolean, types.int64,
+                               types.float64, _OUT2, _OUT2, _OUT2, types.Array(types.int64, 1, "C"))
+_JIT_PATH = f"@njit(PATH_SIGNATURE, **{_NJIT!r})"
+_JIT_COMP = f"@njit(COMP_SIGNATURE, **{_NJIT!r})"
 
 
 def _run_loop(n: int, k: int, m: int, multi: bool) -> list[str]:
@@ -683,13 +695,14 @@ def kernel_source(n: int, k: int) -> str:
            "                q2 = steps_single(D, A, B, G, U, H, Y, xh, xsg, q)") if k > 1 else \
           "            q2 = steps_single(D, A, B, G, U, H, Y, xh, xsg, q)"
     L += [
-        _JIT,
+        _JIT_PATH,
         "def path(D, A, B, G, U, hinit, H, Y):",
         "    N = U.shape[0]",
         "    bad = False",
         "    big = False",
         *_work(n, k, m),
-        "    xh[:] = hinit",
+        f"    for i in range({n}):",  # a loop: a slice assignment costs seconds of compilation (shape checks)
+        "        xh[i] = hinit[i]",
         f"    for j in range({m}):",
         "        xsg[j] = 1.0 if xh[j] >= 0.0 else -1.0",
         "    store_sample(D, U, 0, xh, H, Y)",
@@ -760,7 +773,7 @@ def compensator_source(n: int, k: int) -> str:
     """
     m = min(n, k)
     L = _header(n, k, "compensator") + [
-        _JIT,
+        _JIT_COMP,
         "def comp(P, D, A, B, G, R, lim, hinit, exact, maxit, tol, U, H, Y, stats):",
         "    N = R.shape[0]",
         "    bad = False",

@@ -3,7 +3,7 @@
 import math
 import numpy as np
 from numba import njit
-from mbwpipe._kernels import general_step, step_kind, store_sample
+from mbwpipe._kernels import COMP_SIGNATURE, PATH_SIGNATURE, general_step, step_kind, store_sample
 
 
 @njit(**{'cache': True, 'nogil': True, 'error_model': 'numpy', 'fastmath': {'contract'}})
@@ -378,7 +378,7 @@ def steps_multi(D, A, B, G, U, H, Y, xh, xsg, q0):
     return q
 
 
-@njit(**{'cache': True, 'nogil': True, 'error_model': 'numpy', 'fastmath': {'contract'}})
+@njit(PATH_SIGNATURE, **{'cache': True, 'nogil': True, 'error_model': 'numpy', 'fastmath': {'contract'}})
 def path(D, A, B, G, U, hinit, H, Y):
     N = U.shape[0]
     bad = False
@@ -388,7 +388,8 @@ def path(D, A, B, G, U, hinit, H, Y):
     xdu = np.empty(2)
     xk = np.empty((7, 2))
     xM = np.empty((2, 2))
-    xh[:] = hinit
+    for i in range(2):
+        xh[i] = hinit[i]
     for j in range(2):
         xsg[j] = 1.0 if xh[j] >= 0.0 else -1.0
     store_sample(D, U, 0, xh, H, Y)
