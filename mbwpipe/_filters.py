@@ -109,3 +109,69 @@ def play(x: FloatArray, half_width: float) -> FloatArray:
             p = x[q] + half_width
         y[q] = p
     return y
+
+
+@njit(cache=True, nogil=True)
+def mode_moments(x: FloatArray, r: FloatArray, dt: float, modes: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Centred normal equations of ``r`` on the columns ``second_order(x, mode) - x``, in one pass.
+
+    The columns are what each mode of ``modes`` adds to the signal ``x`` (the recurrence of
+    :func:`second_order`, computed on the fly: no column is stored), their means and that of ``r``
+    removed; used to profile mode frequencies fast.
+
+    Parameters
+    ----------
+    x : ndarray, shape (N,)
+        The signal the modes act on, uniformly sampled.
+    r : ndarray, shape (N,)
+        The residual regressed on the columns, in the unit of ``x``.
+    dt : float
+        Sample interval, s.
+    modes : ndarray, shape (m, 2)
+        Per mode, f0 in Hz and the damping ratio (underdamped).
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        X^T X (m, m) and X^T r (m,) of the centred columns.
+    """
+    m = modes.shape[0]
+    n = x.shape[0]
+    P = np.empty((m, 4))
+    for a in range(m):
+        w = 2.0 * np.pi * modes[a, 0]
+        zeta = modes[a, 1]
+        wd = w * np.sqrt(max(1.0 - zeta * zeta, 1e-12))
+        e = np.exp(-zeta * w * dt)
+        c, s = np.cos(wd * dt), np.sin(wd * dt)
+        P[a, 0] = e * (c + zeta * w / wd * s)
+        P[a, 1] = e * s / wd
+        P[a, 2] = -e * w * w / wd * s
+        P[a, 3] = e * (c - zeta * w / wd * s)
+    pos = np.full(m, x[0])
+    vel = np.zeros(m)
+    col = np.empty(m)
+    sx = np.zeros(m)
+    sxx = np.zeros((m, m))
+    sxr = np.zeros(m)
+    sr = 0.0
+    for q in range(n):
+        for a in range(m):
+            d = pos[a] - x[q]
+            p_new = x[q] + P[a, 0] * d + P[a, 1] * vel[a]
+            vel[a] = P[a, 2] * d + P[a, 3] * vel[a]
+            pos[a] = p_new
+            col[a] = p_new - x[q]
+        sr += r[q]
+        for a in range(m):
+            sx[a] += col[a]
+            sxr[a] += col[a] * r[q]
+            for b in range(m):
+                sxx[a, b] += col[a] * col[b]
+    G = np.empty((m, m))
+    g = np.empty(m)
+    for a in range(m):
+        g[a] = sxr[a] - sx[a] * sr / n
+        for b in range(m):
+            G[a, b] = sxx[a, b] - sx[a] * sx[b] / n
+    return G, g

@@ -482,8 +482,10 @@ def diagnose(
     write_all_atomic(texts)
     v = gap.verdict
     o = gap.heldout["overall"]
-    axes = f" on {', '.join(v['axes'])}" if v["axes"] else ""
-    typer.echo(f"{output}: verdict {v['effect']}{axes}; held-out RMS {o['rms_before_um']:.4f} -> "
+    found = [f"{e} ({v['forms'][e]})" + (f" on {', '.join(v['effect_axes'][e])}" if v["effect_axes"][e] else "")
+             for e in v["effects"] if e in v["forms"]]
+    named = "; ".join(found) if found else v["effect"]
+    typer.echo(f"{output}: verdict {named}; held-out RMS {o['rms_before_um']:.4f} -> "
                f"{o['rms_after_um']:.4f} µm (shrinkage {100 * o['shrinkage']:.0f} %)")
 
 

@@ -176,6 +176,9 @@ class Creep(_OnOutput):
         ``input``: the elements are driven by (D U)_i, creep on the input path (as Kuhnen's creep operator on
         the voltage); ``output``: by the displacement y_i itself, a creep operator in cascade after the
         hysteresis.
+    weights : ndarray, shape (len(axes), len(time_constants_s)), optional
+        A weight per axis and element (free weights over a bank, as diagnose fits them); when given,
+        ``gain_per_decade`` is not used.
     """
 
     name = "creep"
@@ -184,6 +187,7 @@ class Creep(_OnOutput):
     time_constants_s: tuple[float, ...]
     D: FloatArray
     driver: str = "input"
+    weights: FloatArray | None = None  # (len(axes), len(time_constants_s)), per-element weights
 
     def apply(self, t: FloatArray, U: FloatArray, Y: FloatArray, rng: np.random.Generator) -> FloatArray:
         """Add to output i, per time constant tau, ``gain_per_decade`` times (D U)_i low-passed with tau.
@@ -208,8 +212,9 @@ class Creep(_OnOutput):
         drive = U @ self.D.T if self.driver == "input" else Y
         for a, i in enumerate(self.axes):
             v = np.ascontiguousarray(drive[:, i])
-            for tau in self.time_constants_s:
-                out[:, i] += self.gain_per_decade[a] * _filters.first_order(v, t, tau)
+            for ell, tau in enumerate(self.time_constants_s):
+                w = self.gain_per_decade[a] if self.weights is None else self.weights[a, ell]
+                out[:, i] += w * _filters.first_order(v, t, tau)
         return out
 
 
@@ -525,7 +530,8 @@ def make_creep(table: Mapping[str, Any], config: RigConfig) -> Creep:
         ``time_constants_s`` (s, default 0.1, 1, 10, 100), ``driver``
         (``input``: (D U)_i, default; ``output``: y_i) and ``law``
         (``elements``, default; ``log``: :data:`LOG_CREEP_TAUS_S`, the
-        gain per decade spread over them).
+        gain per decade spread over them); or, instead of the gain per
+        decade, ``weights``: per axis a list of one weight per time constant.
     config : RigConfig
         The rig (its outputs and D).
 
@@ -539,7 +545,7 @@ def make_creep(table: Mapping[str, Any], config: RigConfig) -> Creep:
         An unknown key or axis, a per-axis value of the wrong length, or a
         time constant that is not positive.
     """
-    _check_keys(table, {"gain_per_decade", "time_constants_s", "driver", "law"})
+    _check_keys(table, {"gain_per_decade", "time_constants_s", "driver", "law", "weights"})
     axes = _axes(table, config)
     driver = str(table.get("driver", "input"))
     law = str(table.get("law", "elements"))
@@ -555,7 +561,18 @@ def make_creep(table: Mapping[str, Any], config: RigConfig) -> Creep:
         taus = tuple(float(x) for x in table.get("time_constants_s", (0.1, 1.0, 10.0, 100.0)))
     if not taus or any(not np.isfinite(x) or x <= 0 for x in taus):
         raise InputError("effect creep: time_constants_s must be positive")
-    return Creep(axes, gains, taus, config.params.D, driver)
+    weights = None
+    if "weights" in table:
+        if "gain_per_decade" in table or law == "log":
+            raise InputError("effect creep: weights replace gain_per_decade and the log law; give one of them")
+        try:
+            weights = np.array(table["weights"], dtype=np.float64)
+        except (TypeError, ValueError):
+            weights = None
+        if weights is None or weights.shape != (len(axes), len(taus)) or not np.all(np.isfinite(weights)):
+            raise InputError(f"effect creep: weights must be {len(axes)} lists (one per axis) of "
+                             f"{len(taus)} finite numbers (one per time constant)")
+    return Creep(axes, gains, taus, config.params.D, driver, weights)
 
 
 def make_dynamics(table: Mapping[str, Any], config: RigConfig) -> Dynamics:

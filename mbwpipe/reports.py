@@ -103,18 +103,29 @@ def gap_markdown(g: Gap) -> str:
     report = gap_document(g)
     v = report["verdict"]
     h = report["heldout"]
+    forms = v.get("forms", {})
+    eaxes = v.get("effect_axes", {})
+    found = [e for e in v["effects"] if e in forms]
+    named = "; ".join(f"`{e}` ({forms[e]}) on {', '.join(eaxes.get(e, [])) or 'no single axis'}" for e in found)
     L = ["# mbwpipe diagnosis: the sim-to-real gap", "",
-         f"**Verdict: `{v['effect']}`**" + (f" on {', '.join(v['axes'])}" if v["axes"] else "")
-         + (f" (with {', '.join(v['effects'][1:])})" if len(v["effects"]) > 1 else ""), "",
+         f"**Verdict: `{v['effect']}`**" + (f": {named}" if found else ""), "",
          f"Classical model, leave-one-record-out: residual power {v['classical_cv_power_over_noise']:.2f} x the "
          f"noise floor; remaining excess after the chosen effects {v['remaining_excess_power_over_noise']:.2f}.", ""]
     if v.get("structured_remainder"):
         L += ["A structured residual remains beyond the chosen effects.", ""]
-    L += ["## Which: candidate effects", "", "| candidate | status | explained fraction of the excess |",
-          "|---|---|---:|"]
+    att = report.get("attribution")
+    if att and att["shares"]:
+        L += ["## The gap attributed", "", att["method"] + ".", "", "| effect | share of the classical excess |",
+              "|---|---:|"]
+        L += [f"| {e} | {100 * sh:.0f} % |" for e, sh in att["shares"].items()]
+        L += [f"| remaining | {100 * att['remaining_share']:.0f} % |", ""]
+    L += ["## Which: candidate effects", "",
+          "| candidate | status | best form alone | explained fraction of the excess (alone) | in the model |",
+          "|---|---|---|---:|---|"]
     for c, info in report["candidates"].items():
         frac = info.get("explained_fraction")
-        L.append(f"| {c} | {info['status']} | {'' if frac is None else f'{frac:.2f}'} |")
+        L.append(f"| {c} | {info['status']} | {info.get('best_form', '')} | "
+                 f"{'' if frac is None else f'{frac:.2f}'} | {info.get('chosen_form', '')} |")
     L += ["", "## How far: held-out gap", "", h["note"] + ".", ""]
     if "split" in h:
         L += [h["split"] + ".", ""]

@@ -16,6 +16,7 @@ from mbwpipe.blind import run_trial, score
 from mbwpipe.characterize import characterize
 from mbwpipe.cli import app
 from mbwpipe.diagnose import VERDICTS, diagnose
+from mbwpipe.diagnose.candidates import FORMS
 from mbwpipe.errors import InputError
 from mbwpipe.formats.gap import gap_document, read_gap
 from mbwpipe.formats.params import read_params_file
@@ -57,8 +58,17 @@ def test_verdicts_on_scenarios(seed):
 def test_output_contract():
     _, rec, _, d = diagnosed(4)
     r = json.loads(json.dumps(gap_document(d.gap)))  # JSON-serialisable
-    assert r["format"] == "mbwpipe.gap" and r["version"] == 1
-    assert r["verdict"]["effect"] in VERDICTS and isinstance(r["verdict"]["axes"], list)
+    assert r["format"] == "mbwpipe.gap" and r["version"] == 2
+    v = r["verdict"]
+    assert v["effect"] in VERDICTS and isinstance(v["axes"], list)
+    assert v["effects"][0] == v["effect"] == "creep" and v["forms"]["creep"] in FORMS["creep"]
+    assert set(v["effect_axes"]["creep"]) <= set(v["axes"]) and v["effect_axes"]["creep"]
+    # the attribution: the effects' shares and the remainder make up the classical excess
+    a = r["attribution"]
+    assert set(a["shares"]) == set(v["effects"])
+    assert sum(a["shares"].values()) + a["remaining_share"] == pytest.approx(1.0)
+    assert a["remaining_share"] * a["classical_excess_power_over_noise"] == pytest.approx(
+        v["remaining_excess_power_over_noise"])
     h = r["heldout"]
     assert set(h["rms_before_um"]) == set(rec.outputs) == set(h["rms_after_um"])
     assert h["records"] and h["overall"]["rms_before_um"] > h["overall"]["rms_after_um"]

@@ -24,18 +24,28 @@ from mbwpipe.view import build_rrd
 
 
 def read_back(path):
-    """entity path -> (rows, list of component columns as python lists)"""
-    out = defaultdict(lambda: {"rows": 0, "values": defaultdict(list)})
+    """entity path -> rows and component columns: scalars as (rows, values per row) arrays, strips as lists.
+
+    The scalar columns go through Arrow to NumPy (``to_pylist`` on millions of samples took a minute)."""
+    rows = defaultdict(int)
+    parts = defaultdict(lambda: defaultdict(list))
     for chunk in RrdReader(str(path)).stream():
         rb = chunk.to_record_batch()
-        ent = out[chunk.entity_path]
-        if not chunk.is_static:
-            ent["rows"] += chunk.num_rows
+        ent = chunk.entity_path
+        rows[ent] += 0 if chunk.is_static else chunk.num_rows
         for name in rb.schema.names:
-            if name.startswith(("Scalars:", "LineStrips2D:")):
-                ent["values"][name] += rb.column(name).to_pylist()
-            if name == "time":
-                ent["values"]["time"] += rb.column(name).to_pylist()
+            col = rb.column(name)
+            if name.startswith("Scalars:"):
+                flat = col.flatten().to_numpy(zero_copy_only=False)
+                assert col.null_count == 0 and flat.size % max(len(col), 1) == 0  # one list of equal length a row
+                parts[ent][name].append(flat.reshape(len(col), -1))
+            elif name.startswith("LineStrips2D:"):
+                parts[ent][name].append(col.to_pylist())
+    out = {}
+    for ent in rows.keys() | parts.keys():
+        values = {name: (np.concatenate(v) if name.startswith("Scalars:") else [x for p in v for x in p])
+                  for name, v in parts[ent].items()}
+        out[ent] = {"rows": rows[ent], "values": values}
     return out
 
 

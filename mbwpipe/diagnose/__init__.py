@@ -8,23 +8,21 @@ package (one per step of the method):
    after a turning point, holds, fast records, positive and negative
    voltage), by rate and by frequency band, against the noise floor.
    Classes come from the signals, never from experiment names.
-2. *Which* (:mod:`.candidates`, :mod:`.selection`): each candidate effect of :data:`CANDIDATES` is a small physical
-   augmentation, expressed by regressors that mirror the rig's effect of the
-   same name (:mod:`mbwpipe.effects`): ``creep`` (sum of first-order
-   elements at 0.1 .. 100 s on (D U)_i), ``asymmetry`` (s_i ((D U)_i/s_i)^2),
-   ``dynamics`` (a bending mode per axis; f0 and damping profiled over a
-   grid), ``drift`` (a ramp and a settling per record, record-specific
-   nuisance).  A variable-addition test: the residual is regressed on the
-   candidate's regressors *together with* the sensitivities of the
-   classical model to its own parameters (the Bouc-Wen parameters
-   re-adjust), so no candidate is credited for what a retuned classical
-   model absorbs.  Candidates are compared by leave-one-record-out error
-   (every prediction made without its record); one is accepted when it
-   explains at least ``ACCEPT_FRACTION`` of the residual power above the
-   noise floor; greedy, so a second can follow.  ``none`` when the residual
-   is at the noise floor, ``unexplained`` when a structured residual remains
-   that no candidate explains, ``insufficient excitation`` for a candidate
-   the data cannot test.
+2. *Which* (:mod:`.candidates`, :mod:`.selection`): each candidate of :data:`CANDIDATES` is a family of
+   small physical augmentations in the forms of the literature, expressed by regressors that are the
+   effects of :mod:`mbwpipe.effects` at unit magnitude: ``creep`` (free weights over first-order elements
+   at 0.01 .. 1000 s, on the input path (D U)_i or on the output y_i), ``dynamics`` (one mode, or two
+   modes and a first-order lag, profiled from 50 Hz to 0.4 x the sample rate), ``asymmetry`` (an even
+   part of the input path or of the output, quadratic or cubic), ``drift`` (a ramp, a settling and a slow
+   polynomial per record, a record-specific nuisance).  A variable-addition test: the residual is
+   regressed on the candidates' regressors *together with* the sensitivities of the classical model to
+   its own parameters (the Bouc-Wen parameters re-adjust), so no candidate is credited for what a
+   retuned classical model absorbs.  Sets of forms are compared by leave-one-record-out error (every
+   prediction made without its record); forward selection with backward re-testing finds any subset
+   of the families (each entering and staying by a margin of ``ADD_FRACTION`` of the remaining excess);
+   the gap is attributed among the found effects by Shapley values.  ``none`` when the residual is at
+   the noise floor, ``unexplained`` when a structured residual remains that no candidate explains,
+   ``insufficient excitation`` for a candidate the data cannot test.
 3. *How far* (:mod:`.heldout`): the held-out RMS gap before (classical model re-adjusted
    without the record) and after (augmented, chosen and fitted without the
    record), per axis and overall, and the shrinkage 1 - after/before.  With
@@ -55,7 +53,7 @@ from ..model import BoucWenParams
 from .candidates import CANDIDATES, build
 from .heldout import SPLIT_FRACTION, augmented, heldout
 from .records import noise_floor, records
-from .selection import ACCEPT_FRACTION, SECOND_FRACTION, STRUCTURED, select
+from .selection import ADD_FLOOR, ADD_FRACTION, STRUCTURED, select
 from .where import localise
 
 __all__ = ["CANDIDATES", "VERDICTS", "Diagnosis", "augmented_params_file", "diagnose", "noise_floor"]
@@ -141,16 +139,19 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
     choice = select(design, units, excitation)
     say("how far: held-out gap before and after")
     verdict = dict(choice["verdict"])
+    axes_idx = dict(verdict["effect_axes"])
     verdict["axes"] = [rec.outputs[i] for i in verdict["axes"]]
+    verdict["effect_axes"] = {e: [rec.outputs[i] for i in ax] for e, ax in axes_idx.items()}
     held = heldout(design, units, recs, rec, choice["chosen"], split_note, sigma)
-    aug_params, effects = augmented(design, units, params, rec, choice["chosen"])
+    aug_params, effects = augmented(design, units, params, rec, choice["chosen"], axes_idx)
     gap = Gap(
         inputs=tuple(rec.inputs), outputs=tuple(rec.outputs), verdict=verdict, candidates=choice["candidates"],
-        where=where, heldout=held,
+        attribution=choice["attribution"], where=where, heldout=held,
         method={
             "test": "variable addition with the classical model's parameter sensitivities, leave-one-record-out",
-            "accept_fraction": ACCEPT_FRACTION, "second_fraction": SECOND_FRACTION,
-            "structured_excess": STRUCTURED, "start_up": "samples before the first turning point are left out",
+            "selection": "forward selection with backward re-testing", "add_fraction": ADD_FRACTION,
+            "add_floor_power_over_noise": ADD_FLOOR, "structured_excess": STRUCTURED,
+            "start_up": "samples before the first turning point are left out", "steps": choice["steps"],
         },
         augmented={"effects": list(effects),
                    "note": "the classical parameters re-adjusted together with the chosen effects"},

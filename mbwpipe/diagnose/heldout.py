@@ -9,9 +9,9 @@ import numpy as np
 
 from ..formats.recording import Recording
 from ..model import BoucWenParams, free_entries
-from .candidates import CANDIDATES, CREEP_TAUS_S, Design, Unit
+from .candidates import CANDIDATES, Design, Unit
 from .records import FloatArray, Record
-from .selection import affected_axes, columns, select, solve, unit_error
+from .selection import DRIFT, columns, family, form, select, solve, unit_error
 
 SPLIT_FRACTION = 0.3  # with a single record, its last part held out
 
@@ -57,8 +57,8 @@ def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], re
         b0 = solve(design, train, cols0, False)
         e0 = unit_error(design, u, b0, cols0, False)
         cols1 = columns(design, pick)
-        b1 = solve(design, train, cols1, "drift" in pick)
-        e1 = unit_error(design, u, b1, cols1, "drift" in pick)
+        b1 = solve(design, train, cols1, DRIFT in pick)
+        e1 = unit_error(design, u, b1, cols1, DRIFT in pick)
         before += e0
         after += e1
         rows += design.rows[u]
@@ -87,8 +87,8 @@ def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], re
 
 
 def augmented(design: Design, units: Sequence[Unit], params: BoucWenParams, rec: Recording,
-              chosen: Sequence[str]) -> tuple[BoucWenParams, list[dict[str, Any]]]:
-    """The classical model re-adjusted with the chosen effects, fitted on every unit, and the effect tables.
+              chosen: Sequence[str], effect_axes: dict[str, list[int]]) -> tuple[BoucWenParams, list[dict[str, Any]]]:
+    """The classical model re-adjusted with the chosen forms, fitted on every unit, and the effect tables.
 
     Parameters
     ----------
@@ -101,39 +101,55 @@ def augmented(design: Design, units: Sequence[Unit], params: BoucWenParams, rec:
     rec : Recording
         The recording (output names).
     chosen : sequence of str
-        The chosen effects.
+        The chosen form keys.
+    effect_axes : dict of str to list of int
+        Per chosen family, the outputs it acts on.
 
     Returns
     -------
     (BoucWenParams, list of dict)
-        The re-adjusted model and the ``[[effects]]`` tables of the chosen effects (drift as a note).
+        The re-adjusted model and the ``[[effects]]`` tables of the chosen effects in their forms (drift as a
+        note).
     """
     cols = columns(design, chosen)
-    beta = solve(design, list(range(len(units))), cols, "drift" in chosen)
+    beta = solve(design, list(range(len(units))), cols, DRIFT in chosen)
     mask = free_entries(*params.shape)
     stack = np.stack([params.D, params.A, params.B, params.Gamma])
     stack[mask] = stack[mask] + beta[: design.n_theta]
     new = BoucWenParams(D=stack[0], A=stack[1], B=stack[2], Gamma=stack[3], inputs=params.inputs,
                         outputs=params.outputs)
     coef = dict(zip(cols, beta))
-    axes = affected_axes(design, units, chosen)
     effects: list[dict[str, Any]] = []
-    names = [rec.outputs[i] for i in axes]
-    for cname in chosen:
-        if cname == "drift" or not axes:
-            if cname == "drift":
-                effects.append({"type": "drift", "axes": names, "note": "record-specific nuisance, "
-                                "fitted per record: not part of the predictive model"})
+    for key in chosen:
+        fam, shape = family(key), form(key)
+        axes = effect_axes.get(fam, [])
+        names = [rec.outputs[i] for i in axes]
+        if fam == "drift":
+            effects.append({"type": "drift", "axes": names, "form": shape, "note": "record-specific nuisance, "
+                            "fitted per record: not part of the predictive model"})
             continue
-        vals = [float(coef[design.blocks[cname][i]]) for i in axes]
-        if cname == "creep":
-            effects.append({"type": "creep", "axes": names, "gain_per_decade": vals,
-                            "time_constants_s": list(CREEP_TAUS_S)})
-        elif cname == "asymmetry":
-            effects.append({"type": "asymmetry", "axes": names, "even_fraction": vals})
-        elif cname == "dynamics":
-            modes = design.modes
-            effects.append({"type": "dynamics", "axes": names, "mode_hz": [modes[i][0] for i in axes],
-                            "damping": [modes[i][1] for i in axes], "amplifier_hz": 0.0,
-                            "fitted_gain": vals})
+        if not axes:
+            continue
+        vals = [[float(coef[c]) for c in design.output_columns(key, i)] for i in axes]
+        if fam == "creep":
+            effects.append({"type": "creep", "axes": names, "driver": shape, "time_constants_s": list(design.creep_taus_s),
+                            "weights": vals})
+        elif fam == "asymmetry":
+            driver, power = shape.split(", ")
+            effects.append({"type": "asymmetry", "axes": names, "even_fraction": [v[0] for v in vals],
+                            "driver": driver, "power": 2 if power == "quadratic" else 3})
+        elif fam == "dynamics":
+            modes = [design.modes[i] for i in axes]
+            table: dict[str, Any] = {"type": "dynamics", "axes": names, "mode_hz": [m[0][0] for m in modes],
+                                     "damping": [m[0][1] for m in modes], "amplifier_hz": 0.0,
+                                     "fitted_gain": [v[0] for v in vals]}
+            if shape != "one mode":
+                # y = (1 - w) mode1(y) + w mode2(y), the lag a first-order amplifier (its time constant)
+                w2 = [float(np.clip(v[1] / (v[0] + v[1]), 0.0, 1.0)) if v[0] + v[1] > 0 else 0.0 for v in vals]
+                table.update({"mode2_hz": [m[1][0] for m in modes], "damping2": [m[1][1] for m in modes],
+                              "weight2": w2, "fitted_gain": [v[0] + v[1] for v in vals]})
+                lags = [v[2] for v in vals if v[2] > 0]
+                if lags:
+                    table["amplifier_hz"] = float(1.0 / (2 * np.pi * np.median(lags)))
+            effects.append(table)
     return new, effects

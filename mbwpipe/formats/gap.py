@@ -1,12 +1,15 @@
 """The diagnosis file (``mbwpipe.gap``, JSON): what diagnose found, its writer and its reader.
 
-Format ``mbwpipe.gap`` version 1 (written by :func:`mbwpipe.diagnose.diagnose`)::
+Format ``mbwpipe.gap`` version 2 (written by :func:`mbwpipe.diagnose.diagnose`)::
 
     {
-      "format": "mbwpipe.gap", "version": 1, "mbwpipe_version": "...",
+      "format": "mbwpipe.gap", "version": 2, "mbwpipe_version": "...",
       "inputs": [...], "outputs": [...],
-      "verdict": {"effect": ..., "effects": [...], "axes": [...], ...},
-      "candidates": {NAME: {"status", "explained_fraction", ...}},
+      "verdict": {"effect": ..., "effects": [...], "forms": {EFFECT: FORM}, "effect_axes": {EFFECT: [...]},
+                  "axes": [...], ...},
+      "candidates": {NAME: {"status", "best_form", "explained_fraction", "chosen_form", ...}},
+      "attribution": {"classical_excess_power_over_noise", "shares": {EFFECT: share}, "remaining_share",
+                      "method"},
       "where": {"segments", "frequency_bands_hz", "band_rms_um", "rate_bins_v_per_s", "rate_rms_um",
                 "noise_floor_um"},
       "heldout": {"rms_before_um", "rms_after_um", "shrinkage", "overall", "records", "note", ...},
@@ -16,6 +19,10 @@ Format ``mbwpipe.gap`` version 1 (written by :func:`mbwpipe.diagnose.diagnose`):
 RMS in µm, rates in V/s, bands in Hz.  Readers accept versions up to
 ``FORMAT_VERSION`` and reject newer ones and files without the keys every
 version has.
+
+Version 1 (one or two effects, one form each, no attribution) is read through
+:func:`_from_v1`: every effect acts on the verdict's axes, in the one form
+version 1 had, and there is no attribution.
 """
 
 from __future__ import annotations
@@ -27,7 +34,9 @@ from .. import __version__
 from ._document import JsonFormat
 
 FORMAT_NAME = "mbwpipe.gap"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+V1_FORMS = {"creep": "input", "dynamics": "one mode", "asymmetry": "input, quadratic",
+            "drift": "ramp and settling"}  # the one form of each effect in version 1
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -42,6 +51,9 @@ class Gap:
         ``effect`` (the dominant one), ``effects``, ``axes`` and the figures behind them.
     candidates : dict
         Per candidate effect: its status and the fraction of the excess residual power it explains.
+    attribution : dict or None
+        The share of the classical model's excess residual power each found effect accounts for, and the
+        share that remains (None: a version-1 file).
     where : dict
         The classical residual by segment class, frequency band and rate, and the noise floor (µm).
     heldout : dict
@@ -61,6 +73,7 @@ class Gap:
     outputs: tuple[str, ...]
     verdict: dict[str, Any]
     candidates: dict[str, Any]
+    attribution: dict[str, Any] | None = None
     where: dict[str, Any]
     heldout: dict[str, Any]
     method: dict[str, Any]
@@ -75,7 +88,18 @@ class Gap:
                 raise ValueError(f"{name} must be an object")
 
 
-GAP = JsonFormat(Gap, FORMAT_NAME, FORMAT_VERSION, "diagnosis")
+def _from_v1(body: dict[str, Any]) -> dict[str, Any]:
+    """A version-1 diagnosis as version 2: the forms of version 1, every effect on the verdict's axes."""
+    out = dict(body)
+    verdict = dict(body.get("verdict", {}))
+    found = [e for e in verdict.get("effects", []) if e in V1_FORMS]
+    verdict.setdefault("forms", {e: V1_FORMS[e] for e in found})
+    verdict.setdefault("effect_axes", {e: list(verdict.get("axes", [])) for e in found})
+    out["verdict"] = verdict
+    return out
+
+
+GAP = JsonFormat(Gap, FORMAT_NAME, FORMAT_VERSION, "diagnosis", upgrades={1: _from_v1})
 gap_document = GAP.document
 write_gap = GAP.write
 read_gap = GAP.read

@@ -16,3 +16,18 @@ trials = ({"seed": 5, "truth": {"effects": [dict(e) for e in effects]},
            "heldout_shrinkage": {"creep": 0.7, "sensor": 0.1}},)
 b = BlindResult(suite="standard", campaign="compound", seeds=(5, 5), score=score(trials), trials=trials)
 (out / "blind_v2.json").write_text(to_json(blind_document(b)))
+
+# mbwpipe.gap 2 (added when the gap format reached version 2): the v1 file's sections, with forms, per-effect
+# axes and the attribution
+from mbwpipe.formats.gap import Gap, gap_document, read_gap  # noqa: E402
+
+v1 = read_gap(out / "gap_v1.json")
+verdict = {"effect": "creep", "effects": ["creep", "asymmetry"], "forms": {"creep": "output", "asymmetry":
+           "input, cubic"}, "effect_axes": {"creep": ["p"], "asymmetry": ["p", "q"]}, "axes": ["p", "q"],
+           "classical_cv_power_over_noise": 9.0, "remaining_excess_power_over_noise": 0.4,
+           "structured_remainder": False}
+attribution = {"classical_excess_power_over_noise": 8.0, "shares": {"creep": 0.6, "asymmetry": 0.35},
+               "remaining_share": 0.05, "method": "Shapley values"}
+g = Gap(inputs=v1.inputs, outputs=v1.outputs, verdict=verdict, candidates=v1.candidates, attribution=attribution,
+        where=v1.where, heldout=v1.heldout, method=v1.method, augmented=v1.augmented, provenance=v1.provenance)
+(out / "gap_v2.json").write_text(to_json(gap_document(g)))
