@@ -29,6 +29,23 @@ def _config(params: BoucWenParams, sample_rate_hz: float) -> RigConfig:
                      quantum_um=0.0)
 
 
+def _below_nyquist(table: dict[str, Any], sample_rate_hz: float) -> dict[str, Any]:
+    """A dynamics table without the modes at or above the signals' Nyquist frequency (0: no mode).
+
+    A mode is a property of the device, not of a recording: on signals sampled below twice its frequency
+    the samples cannot show it (a mode far above the signal's band passes it at unit gain), so it is left
+    out there rather than refused."""
+    if table.get("type") != "dynamics":
+        return table
+    nyquist = sample_rate_hz / 2
+    out = dict(table)
+    for key in ("mode_hz", "mode2_hz"):
+        if key in out:
+            vals = np.atleast_1d(np.asarray(out[key], dtype=np.float64))
+            out[key] = [0.0 if v >= nyquist else float(v) for v in vals]
+    return out
+
+
 def build_augmented(params: BoucWenParams, tables: Sequence[Mapping[str, Any]], *,
                     sample_rate_hz: float) -> tuple[Effect, ...]:
     """The predictive effects of an augmented parameter file (drift is record-specific: left out).
@@ -38,8 +55,8 @@ def build_augmented(params: BoucWenParams, tables: Sequence[Mapping[str, Any]], 
     params : BoucWenParams
         The Bouc-Wen core.
     tables : sequence of mapping
-        The file's ``effects`` tables (their ``fitted_gain`` and ``note`` keys
-        are ignored).
+        The file's ``effects`` tables (their ``fitted_gain``, ``form`` and ``note`` keys
+        are ignored; modes at or above the Nyquist frequency of ``sample_rate_hz`` are left out).
     sample_rate_hz : float
         Sample rate of the signals the effects will act on, Hz.
 
@@ -53,7 +70,8 @@ def build_augmented(params: BoucWenParams, tables: Sequence[Mapping[str, Any]], 
     InputError
         A table the effects refuse (unknown type, key or axis, bad value).
     """
-    clean = [{k: v for k, v in table.items() if k not in ("fitted_gain", "note")} for table in tables]
+    clean = [_below_nyquist({k: v for k, v in table.items() if k not in ("fitted_gain", "note", "form")},
+                            sample_rate_hz) for table in tables]
     try:
         return build_effects(clean, _config(params, sample_rate_hz), types=PREDICTIVE)
     except InputError as exc:

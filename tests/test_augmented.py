@@ -49,8 +49,8 @@ def test_build_augmented_accepts_what_diagnose_writes_and_names_itself_in_errors
     assert dyn.name == "dynamics" and dyn.axes == (0,) and dyn.mode_hz[0] == 900.0
     with pytest.raises(InputError, match=r"^augmented model: effect creep: .*gain_per_decde"):
         build_augmented(rig.params, [{"type": "creep", "gain_per_decde": 0.01}], sample_rate_hz=RATE_HZ)
-    with pytest.raises(InputError, match="augmented model: .*Nyquist"):
-        build_augmented(rig.params, [{"type": "dynamics", "mode_hz": 1000.0}], sample_rate_hz=1000.0)
+    with pytest.raises(InputError, match="augmented model: effect dynamics: .*damping"):
+        build_augmented(rig.params, [{"type": "dynamics", "mode_hz": 1000.0, "damping": 1.5}], sample_rate_hz=RATE_HZ)
 
 
 def test_augmented_model_equals_the_effects_chain(rig):
@@ -91,9 +91,23 @@ def test_asymmetry_adds_the_even_part_by_hand(rig):
 
 
 def test_sample_rate_is_taken_from_the_times(rig):
-    # the same 1 kHz mode is accepted on a 10 kHz time base and refused on a 1 kHz one (Nyquist 500 Hz)
+    # the same 1 kHz mode acts on a 10 kHz time base and is left out on a 1 kHz one (Nyquist 500 Hz): a mode
+    # belongs to the device, and a record sampled below twice its frequency cannot show it
     table = [{"type": "dynamics", "mode_hz": 1000.0, "amplifier_hz": 0.0}]
     t, U = drive(0.2)
-    assert simulate_augmented(rig.params, table, t, U).shape == (t.size, 3)
-    with pytest.raises(InputError, match="Nyquist frequency 500 Hz"):
-        simulate_augmented(rig.params, table, t[::10], U[::10])
+    assert np.abs(simulate_augmented(rig.params, table, t, U) - simulate(rig.params, U)).max() > 0
+    np.testing.assert_array_equal(simulate_augmented(rig.params, table, t[::10], U[::10]),
+                                  simulate(rig.params, U[::10]))
+
+
+def test_a_mode_above_the_nyquist_frequency_of_a_record_is_left_out_there():
+    from mbwpipe.model import BoucWenParams
+
+    params = BoucWenParams(D=[[0.1]], A=[[0.03]], B=[[0.005]], Gamma=[[0.001]], inputs=("x",), outputs=("x",))
+    table = {"type": "dynamics", "axes": ["x"], "mode_hz": [1200.0], "damping": [0.02], "amplifier_hz": 0.0}
+    t = np.arange(0, 1, 1e-3)  # 1 kHz: Nyquist 500 Hz, below the mode
+    U = 100 * np.sin(2 * np.pi * 2 * t)[:, None]
+    np.testing.assert_array_equal(simulate_augmented(params, [table], t, U), simulate(params, U))
+    t2 = np.arange(0, 0.1, 1e-4)  # 10 kHz: the mode acts
+    U2 = 100 * np.sign(np.sin(2 * np.pi * 20 * t2))[:, None]
+    assert np.abs(simulate_augmented(params, [table], t2, U2) - simulate(params, U2)).max() > 1e-3
