@@ -285,3 +285,33 @@ def test_polynomial_drift_and_sensor_nonlinearity():
 def test_bad_effect_forms_are_refused(table, message):
     with pytest.raises(InputError, match=message):
         _effect("[[effects]]\n" + table)
+
+
+def test_creep_weights_per_element_are_the_gain_per_decade_when_equal():
+    base = '[[effects]]\ntype = "creep"\naxes = ["x", "z"]\ntime_constants_s = [0.5, 5.0]\n'
+    eq, _ = _effect(base + "gain_per_decade = [0.01, 0.03]")
+    w, _ = _effect(base + "weights = [[0.01, 0.01], [0.03, 0.03]]")
+    t = np.linspace(0, 20, 2001)
+    U = np.zeros((t.size, 3))
+    U[t >= 1.0] = 50.0
+    rng = np.random.default_rng(0)
+    np.testing.assert_array_equal(w.apply(t, U, np.zeros((t.size, 3)), rng), eq.apply(t, U, np.zeros((t.size, 3)), rng))
+    # unequal weights: only the 5 s element on z, so z settles slower than with both
+    w2, _ = _effect(base + "weights = [[0.01, 0.01], [0.0, 0.06]]")
+    a = w2.apply(t, U, np.zeros((t.size, 3)), rng)[:, 2]
+    b = eq.apply(t, U, np.zeros((t.size, 3)), rng)[:, 2]
+    assert a[-1] == pytest.approx(b[-1], rel=0.02) and a[300] < b[300]
+
+
+@pytest.mark.parametrize("weights,why", [("[[0.01, 0.01]]", "2 lists"), ("[[0.01], [0.02]]", "2 finite numbers"),
+                                         ('[["a", 1], [1, 1]]', "finite numbers")])
+def test_creep_weights_of_the_wrong_shape_are_refused(weights, why):
+    with pytest.raises((InputError, FormatError), match=why):
+        _effect('[[effects]]\ntype = "creep"\naxes = ["x", "z"]\ntime_constants_s = [0.5, 5.0]\n'
+                f"weights = {weights}")
+
+
+def test_creep_weights_replace_the_gain_per_decade():
+    with pytest.raises((InputError, FormatError), match="weights replace gain_per_decade"):
+        _effect('[[effects]]\ntype = "creep"\naxes = ["x"]\ntime_constants_s = [0.5]\ngain_per_decade = 0.01\n'
+                "weights = [[0.01]]")
