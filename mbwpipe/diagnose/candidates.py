@@ -92,10 +92,6 @@ def form_key(family: str, form: str) -> str:
     return f"{family}/{form}"
 
 
-def _drivers(params: BoucWenParams, U: FloatArray, Ym: FloatArray) -> dict[str, FloatArray]:
-    return {"input": U @ params.D.T, "output": Ym}
-
-
 def creep_bank(records: Sequence[Record]) -> tuple[float, ...]:
     """The elements of :data:`CREEP_BANK_S` the records can resolve: up to ``CREEP_BANK_SPAN`` times the longest.
 

@@ -94,6 +94,13 @@ def columns(design: Design, chosen: Sequence[str]) -> list[int]:
     return cols
 
 
+def _ridged(G: FloatArray, b: FloatArray) -> FloatArray:
+    """Solutions of the systems G[u] beta = b[u], each scaled to a unit diagonal and ridged by ``RIDGE``."""
+    d = np.sqrt(np.maximum(np.einsum("ujj->uj", G), 1e-300))
+    Gs = G / (d[:, :, None] * d[:, None, :]) + RIDGE * np.eye(G.shape[1])[None]
+    return np.linalg.solve(Gs, (b / d)[:, :, None])[:, :, 0] / d
+
+
 def solve(design: Design, train: Sequence[int], cols: list[int], drift: bool) -> FloatArray:
     """Least-squares coefficients of the columns ``cols`` on the training units (scaled, lightly ridged).
 
@@ -115,9 +122,7 @@ def solve(design: Design, train: Sequence[int], cols: list[int], drift: bool) ->
     tr = list(train)
     G = np.sum(design.G_outputs[tr, int(drift)], axis=0)[np.ix_(cols, cols)]
     b = np.sum(design.b_outputs[tr, int(drift)], axis=0)[cols]
-    d = np.sqrt(np.maximum(np.diag(G), 1e-300))
-    Gs = G / np.outer(d, d) + RIDGE * np.eye(len(cols))
-    return np.linalg.solve(Gs, b / d) / d
+    return _ridged(G[None], b[None])[0]
 
 
 def unit_error(design: Design, u: int, beta: FloatArray, cols: list[int], drift: bool) -> FloatArray:
@@ -171,9 +176,7 @@ def cv(design: Design, units: Sequence[Unit], chosen: Sequence[str]) -> tuple[fl
     # every unit's training equations at once: all units but it (the total minus its own)
     G = np.sum(Gu, axis=0)[None] - Gu
     b = np.sum(bu, axis=0)[None] - bu
-    d = np.sqrt(np.maximum(np.einsum("ujj->uj", G), 1e-300))
-    Gs = G / (d[:, :, None] * d[:, None, :]) + RIDGE * np.eye(len(cols))[None]
-    beta = np.linalg.solve(Gs, (b / d)[:, :, None])[:, :, 0] / d  # (units, p)
+    beta = _ridged(G, b)  # (units, p)
     Go = design.G[:, v][:, :, ix][:, :, :, ix]  # (units, n, p, p)
     bo = design.b[:, v][:, :, ix]
     co = design.c[:, v]
@@ -351,11 +354,11 @@ def select(design: Design, units: Sequence[Unit], excitation: dict[str, bool]) -
     }
 
 
-def _axes_gained(design: Design, base: FloatArray, aug: FloatArray, ref: FloatArray) -> list[int]:
+def _axes_gained(design: Design, base: FloatArray, aug: FloatArray) -> list[int]:
     rows = sum(design.rows)
     gain = (base - aug) / rows
     return [i for i in range(len(base))
-            if gain[i] > AXIS_GAIN and (base[i] - aug[i]) > AXIS_SHARE * max(ref[i] - rows, 1e-12)]
+            if gain[i] > AXIS_GAIN and (base[i] - aug[i]) > AXIS_SHARE * max(base[i] - rows, 1e-12)]
 
 
 def effect_axes(design: Design, units: Sequence[Unit], chosen: Sequence[str]) -> dict[str, list[int]]:
@@ -385,28 +388,5 @@ def effect_axes(design: Design, units: Sequence[Unit], chosen: Sequence[str]) ->
     for k in chosen:
         # its share of what is left on the axis without it (the others may explain the rest)
         base = np.sum(cv(design, units, [c for c in chosen if c != k])[1], axis=0)
-        out[k] = _axes_gained(design, base, aug, base)
+        out[k] = _axes_gained(design, base, aug)
     return out
-
-
-def affected_axes(design: Design, units: Sequence[Unit], chosen: Sequence[str]) -> list[int]:
-    """Indices of the outputs whose held-out error the chosen forms together reduce (``AXIS_GAIN``, ``AXIS_SHARE``).
-
-    Parameters
-    ----------
-    design : Design
-        The normal equations.
-    units : sequence of (int, ndarray of bool)
-        The held-out units.
-    chosen : sequence of str
-        The chosen form keys.
-
-    Returns
-    -------
-    list of int
-    """
-    if not chosen:
-        return []
-    ref = np.sum(cv(design, units, [])[1], axis=0)
-    aug = np.sum(cv(design, units, chosen)[1], axis=0)
-    return _axes_gained(design, ref, aug, ref)
