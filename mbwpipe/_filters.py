@@ -7,6 +7,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
+DT_RTOL = 1e-9  # intervals within this relative difference share their decay factor
 
 
 @njit(cache=True, nogil=True)
@@ -30,9 +31,13 @@ def first_order(x: FloatArray, t: FloatArray, tau: float) -> FloatArray:
     y = np.empty_like(x)
     acc = 0.0
     prev_t = t[0]
+    last_dt = 0.0
+    a = 1.0 if tau > 0 else 0.0  # the factor of an interval of last_dt (recomputed only when it changes by more than DT_RTOL)
     for q in range(x.shape[0]):
         dt = t[q] - prev_t
-        a = np.exp(-dt / tau) if tau > 0 else 0.0
+        if abs(dt - last_dt) > DT_RTOL * last_dt:  # sample times of a uniform grid differ in their last bits
+            a = np.exp(-dt / tau) if tau > 0 else 0.0
+            last_dt = dt
         acc = a * acc + (1.0 - a) * x[q]
         y[q] = acc
         prev_t = t[q]

@@ -238,6 +238,9 @@ class Dynamics:
         A second mode in parallel, Hz (0: none), and its damping ratio.
     weight2 : ndarray, shape (len(axes),), optional
         The share of the DC gain the second mode carries (the first keeps 1 - weight2).
+    weight : ndarray, shape (len(axes),), optional
+        The share of the DC gain the first mode carries; when given, the rest, 1 - weight - weight2, passes
+        straight (a mode with a zero pair: a mode that moves part of the output only).
     """
 
     name = "dynamics"
@@ -249,6 +252,7 @@ class Dynamics:
     mode2_hz: FloatArray | None = None  # (len(axes),), a second mode in parallel (0: none)
     damping2: FloatArray | None = None
     weight2: FloatArray | None = None  # share of the DC gain carried by the second mode
+    weight: FloatArray | None = None  # share carried by the first mode (default 1 - weight2, nothing straight)
 
     def apply_input(self, t: FloatArray, U: FloatArray, rng: np.random.Generator) -> FloatArray:
         """The voltages low-passed by the amplifiers of :attr:`inputs` (first order, ``amplifier_hz``).
@@ -296,6 +300,8 @@ class Dynamics:
         """
         out = Y.copy()
         dt = _uniform_dt(t)
+        if self.weight is not None:
+            return self._weighted(out, Y, dt)
         for a, i in enumerate(self.axes):
             if self.mode_hz[a] > 0:
                 out[:, i] = _filters.second_order(np.ascontiguousarray(Y[:, i]), dt, self.mode_hz[a], self.damping[a])
@@ -304,6 +310,21 @@ class Dynamics:
                 w = float(self.weight2[a])
                 second = _filters.second_order(np.ascontiguousarray(Y[:, i]), dt, self.mode2_hz[a], self.damping2[a])
                 out[:, i] = (1 - w) * out[:, i] + w * second
+        return out
+
+    def _weighted(self, out: FloatArray, Y: FloatArray, dt: float) -> FloatArray:
+        """``(1 - w1 - w2) y + w1 mode1(y) + w2 mode2(y)`` per axis (a mode of 0 Hz passes y)."""
+        assert self.weight is not None
+        for a, i in enumerate(self.axes):
+            y = np.ascontiguousarray(Y[:, i])
+            w1 = float(self.weight[a])
+            m1 = _filters.second_order(y, dt, self.mode_hz[a], self.damping[a]) if self.mode_hz[a] > 0 else y
+            col = (1 - w1) * y + w1 * m1
+            if self.mode2_hz is not None and self.damping2 is not None and self.weight2 is not None \
+                    and self.mode2_hz[a] > 0:
+                w2 = float(self.weight2[a])
+                col = col + w2 * (_filters.second_order(y, dt, self.mode2_hz[a], self.damping2[a]) - y)
+            out[:, i] = col
         return out
 
 
@@ -585,7 +606,8 @@ def make_dynamics(table: Mapping[str, Any], config: RigConfig) -> Dynamics:
         default all), ``enabled``, ``mode_hz`` (Hz, default 1000), ``damping``
         (default 0.02), ``amplifier_hz`` (Hz, default 3000) and, for a second
         mode in parallel, ``mode2_hz`` (Hz), ``damping2`` (default 0.02) and
-        ``weight2`` (its share of the DC gain, default 0.3).
+        ``weight2`` (its share of the DC gain, default 0.3); ``weight``, the first
+        mode's share (default 1 - weight2: nothing passes straight).
     config : RigConfig
         The rig (its outputs, inputs and sample rate).
 
@@ -599,7 +621,7 @@ def make_dynamics(table: Mapping[str, Any], config: RigConfig) -> Dynamics:
         An unknown key or axis, a per-axis value of the wrong length, mode_hz
         < 0 or at or above the Nyquist frequency, or damping outside (0, 1).
     """
-    _check_keys(table, {"mode_hz", "damping", "amplifier_hz", "mode2_hz", "damping2", "weight2"})
+    _check_keys(table, {"mode_hz", "damping", "amplifier_hz", "mode2_hz", "damping2", "weight2", "weight"})
     axes = _axes(table, config)
     mode = _per_axis(table, "mode_hz", 1000.0, len(axes))
     zeta = _per_axis(table, "damping", 0.02, len(axes))
@@ -611,13 +633,16 @@ def make_dynamics(table: Mapping[str, Any], config: RigConfig) -> Dynamics:
     if mode2 is not None and (np.any(mode2 < 0) or np.any(zeta2 <= 0) or np.any(zeta2 >= 1)  # type: ignore[operator]
                               or np.any(weight2 < 0) or np.any(weight2 > 1)):  # type: ignore[operator]
         raise InputError("effect dynamics: mode2_hz must be >= 0, 0 < damping2 < 1 and 0 <= weight2 <= 1")
+    weight = _per_axis(table, "weight", 1.0, len(axes)) if "weight" in table else None
+    if weight is not None and (np.any(weight < 0) or np.any(weight > 1)):
+        raise InputError("effect dynamics: 0 <= weight <= 1")
     nyquist = config.sample_rate_hz / 2
     if np.any(mode >= nyquist) or (mode2 is not None and np.any(mode2 >= nyquist)):
         raise InputError(f"effect dynamics: mode_hz must be below the Nyquist frequency {nyquist:g} Hz")
     amp = float(table.get("amplifier_hz", 3000.0))
     # the amplifier of input j drives output j (direct transfers)
     inputs = tuple(i for i in axes if i < config.params.n_inputs)
-    return Dynamics(axes, mode, zeta, amp, inputs, mode2, zeta2, weight2)
+    return Dynamics(axes, mode, zeta, amp, inputs, mode2, zeta2, weight2, weight)
 
 
 def make_asymmetry(table: Mapping[str, Any], config: RigConfig) -> Asymmetry:
@@ -808,10 +833,56 @@ def apply_chain(effects: Sequence[Effect], params: BoucWenParams, t: FloatArray,
     InputError
         Voltages the core cannot take (see :func:`mbwpipe.model.simulate`).
     """
-    U_core = U
+    U_core = apply_inputs(effects, t, U, rng)
+    return U_core, apply_outputs(effects, t, U_core, simulate(params, U_core), rng)
+
+
+def apply_inputs(effects: Sequence[Effect], t: FloatArray, U: FloatArray, rng: np.random.Generator) -> FloatArray:
+    """The voltages the core sees: each effect's :meth:`Effect.apply_input`, in order (first half of the chain).
+
+    Parameters
+    ----------
+    effects : sequence of Effect
+        The effects.
+    t : ndarray, shape (N,)
+        Sample times, s.
+    U : ndarray, shape (N, k)
+        Applied voltages, V.
+    rng : numpy.random.Generator
+        Passed to every effect.
+
+    Returns
+    -------
+    ndarray, shape (N, k)
+        Voltages at the core, V.
+    """
     for effect in effects:
-        U_core = effect.apply_input(t, U_core, rng)
-    Y = simulate(params, U_core)
+        U = effect.apply_input(t, U, rng)
+    return U
+
+
+def apply_outputs(effects: Sequence[Effect], t: FloatArray, U_core: FloatArray, Y: FloatArray,
+                  rng: np.random.Generator) -> FloatArray:
+    """The displacements after each effect's :meth:`Effect.apply`, in order (second half of the chain).
+
+    Parameters
+    ----------
+    effects : sequence of Effect
+        The effects.
+    t : ndarray, shape (N,)
+        Sample times, s.
+    U_core : ndarray, shape (N, k)
+        Voltages at the core, V.
+    Y : ndarray, shape (N, n)
+        The core's displacements, µm.
+    rng : numpy.random.Generator
+        Passed to every effect.
+
+    Returns
+    -------
+    ndarray, shape (N, n)
+        The displacements, µm.
+    """
     for effect in effects:
         Y = effect.apply(t, U_core, Y, rng)
-    return U_core, Y
+    return Y

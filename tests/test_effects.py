@@ -244,6 +244,25 @@ def test_second_mode_shares_the_dc_gain():
     np.testing.assert_array_equal(single.apply(t, np.zeros((t.size, 3)), Y, rng), plain.apply(t, None, Y, rng))
 
 
+def test_mode_weight_passes_the_rest_straight():
+    base = '[[effects]]\ntype = "dynamics"\naxes = ["x"]\nmode_hz = 800.0\namplifier_hz = 0.0\nmode2_hz = 2500.0\nweight2 = 0.3\n'
+    t = np.arange(0, 0.05, 1e-4)
+    Y = np.zeros((t.size, 3))
+    Y[t >= 0.01, 0] = 1.0
+    rng = np.random.default_rng(0)
+    U = np.zeros((t.size, 3))
+    default, _ = _effect(base)
+    full, _ = _effect(base + "weight = 0.7")  # 1 - weight2: what the default does
+    np.testing.assert_allclose(full.apply(t, U, Y, rng), default.apply(t, U, Y, rng), atol=1e-12)
+    none, _ = _effect(base.replace("weight2 = 0.3", "weight2 = 0.0") + "weight = 0.0")
+    np.testing.assert_array_equal(none.apply(t, U, Y, rng), Y)  # no share through the modes: y unchanged
+    half, _ = _effect(base.replace("weight2 = 0.3", "weight2 = 0.0") + "weight = 0.5")
+    one, _ = _effect(base.replace("weight2 = 0.3", "weight2 = 0.0") + "weight = 1.0")
+    np.testing.assert_allclose(half.apply(t, U, Y, rng), 0.5 * Y + 0.5 * one.apply(t, U, Y, rng), atol=1e-12)
+    with pytest.raises(InputError, match="0 <= weight <= 1"):
+        _effect(base + "weight = 1.5")
+
+
 @pytest.mark.parametrize("driver,power", [("input", 3), ("output", 2)])
 def test_asymmetry_forms(driver, power):
     eff, cfg = _effect(f'[[effects]]\ntype = "asymmetry"\naxes = ["y"]\neven_fraction = 0.05\ndriver = "{driver}"\n'

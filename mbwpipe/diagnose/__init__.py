@@ -53,7 +53,8 @@ from ..model import BoucWenParams
 from .candidates import CANDIDATES, build
 from .heldout import SPLIT_FRACTION, augmented, heldout
 from .records import noise_floor, records
-from .selection import ADD_FLOOR, ADD_FRACTION, STRUCTURED, select
+from .refit import FULL_EVALS, Layout, Problem, refit_model
+from .selection import ADD_FLOOR, ADD_FRACTION, DRIFT, STRUCTURED, select
 from .where import localise
 
 __all__ = ["CANDIDATES", "VERDICTS", "Diagnosis", "augmented_params_file", "diagnose", "noise_floor"]
@@ -142,8 +143,19 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
     axes_idx = dict(verdict["effect_axes"])
     verdict["axes"] = [rec.outputs[i] for i in verdict["axes"]]
     verdict["effect_axes"] = {e: [rec.outputs[i] for i in ax] for e, ax in axes_idx.items()}
-    held = heldout(design, units, recs, rec, choice["chosen"], split_note, sigma)
-    aug_params, effects = augmented(design, units, params, rec, choice["chosen"], axes_idx)
+    chosen = list(choice["chosen"])
+    lin_params, lin_effects = augmented(design, units, params, rec, chosen, axes_idx)
+    problems = {d: Problem(recs, units, sigma, d) for d in (False, True)}
+    problem = problems[DRIFT in chosen]
+    layout = Layout(lin_params if chosen else params, lin_effects, problem.rate_hz)
+    say("how far: the augmented model refitted by nonlinear least squares")
+    full = refit_model(problem, layout, list(range(len(units))), max_nfev=FULL_EVALS if chosen else 1)
+    say("how far: held-out gap before and after, both models refitted without each record")
+    held = heldout(design, units, recs, rec, params, chosen, axes_idx, full, layout, problems, split_note, sigma)
+    aug_params = full.params if chosen else params
+    effects = [*full.tables, *(e for e in lin_effects if e["type"] == "drift")]
+    r0 = problem.residual(*layout.unpack(layout.pack()[0]), list(range(len(units))))
+    start_cost = float(r0 @ r0)
     gap = Gap(
         inputs=tuple(rec.inputs), outputs=tuple(rec.outputs), verdict=verdict, candidates=choice["candidates"],
         attribution=choice["attribution"], where=where, heldout=held,
@@ -154,7 +166,13 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
             "start_up": "samples before the first turning point are left out", "steps": choice["steps"],
         },
         augmented={"effects": list(effects),
-                   "note": "the classical parameters re-adjusted together with the chosen effects"},
+                   "note": "the Bouc-Wen parameters and the chosen effects' parameters refitted together by "
+                           "nonlinear least squares (Levenberg-Marquardt on the simulated residual, from the "
+                           "linearised fit) on every record",
+                   "refit": {"chi2_linear_start": start_cost, "chi2": 2 * full.result.cost,
+                             "samples": int(full.result.fun.size), "evaluations": full.result.nfev,
+                             "jacobians": full.result.njev, "converged": bool(full.result.converged),
+                             "message": full.result.message}},
     )
     return Diagnosis(gap=gap, params=aug_params, effects=tuple(effects))
 

@@ -5,20 +5,69 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from ..formats.recording import Recording
 from ..model import BoucWenParams, free_entries
 from .candidates import CANDIDATES, Design, Unit
 from .records import FloatArray, Record
-from .selection import DRIFT, columns, family, form, select, solve, unit_error
+from .refit import KeptJacobian, Layout, Problem, Refit, refit_frozen
+from .selection import DRIFT, columns, family, form, select, solve
 
 SPLIT_FRACTION = 0.3  # with a single record, its last part held out
 
 
+def _fold(u: int, design: Design, units: Sequence[Unit], params: BoucWenParams, rec: Recording,
+          problems: dict[bool, Problem], before_J: KeptJacobian, full_J: KeptJacobian | None, full_key: tuple[Any, ...],
+          chosen: Sequence[str], effect_axes: dict[str, list[int]]) -> tuple[FloatArray, FloatArray]:
+    """Unit ``u``'s error (per output, in noise floors squared) under the classical and the augmented model,
+    each refitted on the other units."""
+    everything = list(range(len(units)))
+    train = [v for v in everything if v != u]
+    sub_units = [units[v] for v in train]
+    sub = design.subset(train)
+    if len(train) > 1:
+        inner = select(sub, sub_units, {c: True for c in CANDIDATES})
+        pick, axes = list(inner["chosen"]), dict(inner["verdict"]["effect_axes"])
+    else:  # one unit left: no inner leave-one-out, the effects chosen on every unit
+        pick, axes = list(chosen), dict(effect_axes)
+    plain = problems[False]
+    start0 = Layout(params, [], plain.rate_hz)
+    before = refit_frozen(plain, start0, train, before_J)
+    e0 = plain.unit_errors(before.params, before.tables, u)
+    if not pick:
+        return e0, e0
+    lin_params, tables = augmented(sub, sub_units, params, rec, pick, axes)
+    problem = problems[DRIFT in pick]
+    layout = Layout(lin_params, tables, problem.rate_hz)
+    if full_J is not None and (tuple(sorted(pick)), _structure(layout)) == full_key:
+        kept = full_J
+    else:  # other effects or axes than on every unit: the Jacobian at the fold's own start, kept
+        x0, _, _, steps = layout.pack()
+        J = problem.jacobian(layout, x0, problem.residual(*layout.unpack(x0), train), steps, train)
+        kept = KeptJacobian.split(problem, train, J)
+    after = refit_frozen(problem, layout, train, kept)
+    return e0, problem.unit_errors(after.params, after.tables, u)
+
+
+def _structure(layout: Layout) -> tuple[Any, ...]:
+    return tuple((s.table, s.key, s.index) for s in layout.slots) + tuple(t["type"] for t in layout.tables)
+
+
 def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], rec: Recording,
-            chosen: Sequence[str], split_note: str | None, sigma: FloatArray) -> dict[str, Any]:
-    """The ``heldout`` section: each unit predicted by models fitted (and the effects chosen) without it.
+            params: BoucWenParams, chosen: Sequence[str], effect_axes: dict[str, list[int]], full: Refit,
+            full_layout: Layout, problems: dict[bool, Problem], split_note: str | None, sigma: FloatArray
+            ) -> dict[str, Any]:
+    """The ``heldout`` section: each unit predicted by models refitted (and the effects chosen) without it.
+
+    Per held-out unit the effects are chosen again on the other units (linearised selection); the classical
+    model and the augmented model with those effects are then refitted there by nonlinear least squares
+    (:mod:`.refit`: the true simulated residual, Levenberg-Marquardt with the Jacobian of the refit on every
+    unit kept, from the linear fit without the unit) and predict the unit, its nuisance (offset, and drift
+    terms when drift is chosen) fitted on it.
 
     Parameters
     ----------
@@ -30,8 +79,18 @@ def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], re
         The records (names, output ranges).
     rec : Recording
         The recording (output names).
+    params : BoucWenParams
+        The classical model.
     chosen : sequence of str
-        The effects chosen on all units (used when an inner selection is impossible).
+        The form keys chosen on every unit.
+    effect_axes : dict of str to list of int
+        Per chosen family, the outputs it acts on (used when an inner selection is impossible).
+    full : Refit
+        The augmented model refitted on every unit (its Jacobian is kept in the folds).
+    full_layout : Layout
+        Its layout.
+    problems : dict of bool to Problem
+        The residuals without and with the drift terms projected out.
     split_note : str or None
         How a single record was split, when it was.
     sigma : ndarray, shape (n,)
@@ -43,26 +102,23 @@ def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], re
         RMS before and after per axis (µm, % of range), shrinkage, overall figures, held-out records.
     """
     n = rec.n_outputs
-    before = np.zeros(n)
-    after = np.zeros(n)
-    rows = 0
-    names: list[str] = []
-    for u, (q, _) in enumerate(units):
-        train = [v for v in range(len(units)) if v != u]
-        sub_units = [units[v] for v in train]
-        sub = design.subset(train)
-        inner = select(sub, sub_units, {c: True for c in CANDIDATES}) if len(train) > 1 else {"chosen": list(chosen)}
-        pick = inner["chosen"]
-        cols0 = columns(design, [])
-        b0 = solve(design, train, cols0, False)
-        e0 = unit_error(design, u, b0, cols0, False)
-        cols1 = columns(design, pick)
-        b1 = solve(design, train, cols1, DRIFT in pick)
-        e1 = unit_error(design, u, b1, cols1, DRIFT in pick)
-        before += e0
-        after += e1
-        rows += design.rows[u]
-        names.append(records[q].name if split_note is None else f"{records[q].name} (part {len(names) + 1})")
+    plain = problems[False]
+    everything = list(range(len(units)))
+    classical = Layout(params, [], plain.rate_hz)
+    x0, _, _, steps = classical.pack()
+    before_J = KeptJacobian.split(plain, everything, plain.jacobian(
+        classical, x0, plain.residual(*classical.unpack(x0), everything), steps, everything))
+    full_J = None if full.result.jac is None else KeptJacobian.split(problems[DRIFT in chosen], everything,
+                                                                      full.result.jac)
+    full_key = (tuple(sorted(chosen)), _structure(full_layout))
+    with ThreadPoolExecutor(max_workers=min(os.cpu_count() or 1, len(units))) as pool:
+        errs = list(pool.map(lambda u: _fold(u, design, units, params, rec, problems, before_J, full_J, full_key,
+                                             chosen, effect_axes), everything))
+    before = np.sum([e[0] for e in errs], axis=0)
+    after = np.sum([e[1] for e in errs], axis=0)
+    rows = sum(plain.rows[u].size for u in everything)
+    names = [records[q].name if split_note is None else f"{records[q].name} (part {u + 1})"
+             for u, (q, _) in enumerate(units)]
     rb = np.sqrt(before / max(rows, 1)) * sigma
     ra = np.sqrt(after / max(rows, 1)) * sigma
     rng = np.array([max(float(np.ptp(r.Y[:, i])) for r in records) for i in range(n)])
@@ -77,9 +133,9 @@ def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], re
         "shrinkage": {o: float(1 - a / b) if b > 0 else 0.0 for o, a, b in zip(rec.outputs, ra, rb)},
         "overall": {"rms_before_um": overall_b, "rms_after_um": overall_a,
                     "shrinkage": float(1 - overall_a / overall_b) if overall_b > 0 else 0.0},
-        "note": "leave-one-record-out: each record predicted by models re-adjusted, chosen and fitted without it "
-                "(linearised around the classical model); offsets (and drift terms when drift is in the model) "
-                "are fitted per record",
+        "note": "leave-one-record-out: each record predicted by the classical and the augmented model, the effects "
+                "chosen and both models refitted by nonlinear least squares without it; offsets (and drift terms "
+                "when drift is in the model) are fitted per record",
     }
     if split_note:
         out["split"] = split_note
@@ -139,15 +195,16 @@ def augmented(design: Design, units: Sequence[Unit], params: BoucWenParams, rec:
             effects.append({"type": "asymmetry", "axes": names, "even_fraction": [v[0] for v in vals],
                             "driver": driver, "power": 2 if power == "quadratic" else 3})
         elif fam == "dynamics":
+            # y + v0 (mode1(y) - y) [+ v1 (mode2(y) - y) - v2 dy/dt]: each mode's coefficient its share of the
+            # DC gain, the lag a first-order amplifier (its time constant)
             modes = [design.modes[i] for i in axes]
             table: dict[str, Any] = {"type": "dynamics", "axes": names, "mode_hz": [m[0][0] for m in modes],
                                      "damping": [m[0][1] for m in modes], "amplifier_hz": 0.0,
-                                     "fitted_gain": [v[0] for v in vals]}
+                                     "weight": [float(np.clip(v[0], 0.0, 1.0)) for v in vals]}
             if shape != "one mode":
-                # y = (1 - w) mode1(y) + w mode2(y), the lag a first-order amplifier (its time constant)
-                w2 = [float(np.clip(v[1] / (v[0] + v[1]), 0.0, 1.0)) if v[0] + v[1] > 0 else 0.0 for v in vals]
                 table.update({"mode2_hz": [m[1][0] for m in modes], "damping2": [m[1][1] for m in modes],
-                              "weight2": w2, "fitted_gain": [v[0] + v[1] for v in vals]})
+                              "weight2": [float(np.clip(v[1], 0.0, 1.0)) if m[1] != m[0] else 0.0
+                                          for v, m in zip(vals, modes)]})
                 lags = [v[2] for v in vals if v[2] > 0]
                 if lags:
                     table["amplifier_hz"] = float(1.0 / (2 * np.pi * np.median(lags)))

@@ -1,0 +1,509 @@
+"""How far, refitted: the augmented model fitted by nonlinear least squares on the fit records.
+
+The linearised design (:mod:`.candidates`) chooses the effects and gives a
+start; here the augmented model itself, the Bouc-Wen core (Eq. 4) and the
+chosen effects in their forms (:mod:`mbwpipe.effects`), is refitted by
+Levenberg-Marquardt on the residual of its simulation, every parameter at
+once: the free entries of D, A, B and Gamma, the creep weights (non-negative),
+the even fractions, the mode frequencies, dampings and weights and the
+amplifier's bandwidth.  Per scored unit the nuisance (an offset, plus the
+drift terms when drift is chosen) is projected out, as in the design.
+
+The simulation runs on the samples the design uses (slow records thinned
+to about ``records.SLOW_RATE_HZ``: the hysteresis is rate-independent,
+creep filters use the true times, a mode above a thinned record's Nyquist
+frequency is left out there as in :func:`mbwpipe.augmented.build_augmented`;
+fast records at their full rate), the residual on at most
+``RESIDUAL_ROWS`` of them per unit.
+
+Jacobian columns are forward differences; a column of an effect acting on
+the displacements re-runs only the effects on the core's cached output.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .._lsq import LSQResult, levenberg_marquardt, parallel_columns
+from ..augmented import build_augmented
+from ..effects import apply_inputs, apply_outputs
+from ..model import BoucWenParams, free_entries, simulate
+from .candidates import DAMPING_RANGE, FD_FLOOR, MODE_HIGH_FRACTION, MODE_LOW_HZ, Unit, _nuisance
+from .records import FloatArray, Record, thin_slice
+from .selection import RIDGE
+
+RESIDUAL_ROWS = 20_000  # scored samples per unit at most (a stride; the simulation runs on every sample)
+FD_RELATIVE = 1e-6  # relative forward-difference step
+EFFECT_FLOOR = 1e-2  # absolute floor of a linear effect parameter's step scale (creep weight, even fraction)
+FULL_EVALS = 8  # residual evaluations of the refit on every unit
+FOLD_EVALS = 6  # of each held-out fold's refit (started from its own linear fit, the full refit's Jacobian kept)
+FROZEN_MIN_STEP = 1.0 / 256  # the shortest fraction of a kept-Jacobian step tried
+AMPLIFIER_HZ = (10.0, 1e7)  # bounds of the amplifier bandwidth, Hz
+_RNG = np.random.default_rng(0)  # the predictive effects draw nothing
+
+
+@dataclass(frozen=True)
+class _Slot:
+    """One effect parameter: ``tables[table][key]`` (at ``index`` when a list), on a log scale or not."""
+
+    table: int
+    key: str
+    index: tuple[int, ...]
+    log: bool
+    core: bool  # it acts before or in the core (the amplifier): a column re-runs the core
+    lower: float
+    upper: float
+
+
+def _slots(tables: Sequence[Mapping[str, Any]], rate_hz: float) -> list[_Slot]:
+    out: list[_Slot] = []
+    high = MODE_HIGH_FRACTION * rate_hz
+    for ti, tab in enumerate(tables):
+        kind = tab["type"]
+        if kind == "creep":
+            w = np.asarray(tab["weights"], dtype=np.float64)
+            out += [_Slot(ti, "weights", (a, ell), False, False, 0.0, np.inf)
+                    for a in range(w.shape[0]) for ell in range(w.shape[1])]
+        elif kind == "asymmetry":
+            out += [_Slot(ti, "even_fraction", (a,), False, False, -np.inf, np.inf)
+                    for a in range(len(tab["even_fraction"]))]
+        elif kind == "dynamics":
+            pairs = [("mode_hz", "damping")] + ([("mode2_hz", "damping2")] if "mode2_hz" in tab else [])
+            for a in range(len(tab["mode_hz"])):
+                for fk, zk in pairs:
+                    if float(tab[fk][a]) > 0 or fk == "mode2_hz":
+                        out.append(_Slot(ti, fk, (a,), True, False, np.log(MODE_LOW_HZ), np.log(max(high, MODE_LOW_HZ))))
+                        out.append(_Slot(ti, zk, (a,), True, False, *np.log(DAMPING_RANGE)))
+                for wk in ("weight", "weight2"):
+                    if wk in tab:
+                        out.append(_Slot(ti, wk, (a,), False, False, 0.0, 1.0))
+            if "mode2_hz" in tab:  # the lag of the two-mode form (starting at the upper bound when the linear fit has none)
+                out.append(_Slot(ti, "amplifier_hz", (), True, True, *np.log(AMPLIFIER_HZ)))
+    return out
+
+
+class Layout:
+    """The parameter vector of an augmented model: free entries of (D, A, B, Gamma), then the effect slots.
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The core at the start.
+    tables : sequence of mapping
+        The predictive effects at the start (``[[effects]]`` tables; drift is not a model parameter).
+    rate_hz : float
+        The highest sample rate of the records (bounds the mode frequencies).
+    """
+
+    def __init__(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], rate_hz: float) -> None:
+        self.params = params
+        self.tables = [copy.deepcopy(dict(t)) for t in tables if t["type"] != "drift"]
+        self.mask = free_entries(*params.shape)
+        self.n_theta = int(self.mask.sum())
+        self.slots = _slots(self.tables, rate_hz)
+
+    @property
+    def size(self) -> int:
+        """Length of the vector."""
+        return self.n_theta + len(self.slots)
+
+    def _value(self, s: _Slot) -> float:
+        v = self.tables[s.table][s.key]
+        for i in s.index:
+            v = v[i]
+        return float(v)
+
+    def pack(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Start, lower and upper bounds, forward-difference steps (each of shape (size,))."""
+        stack = np.stack([self.params.D, self.params.A, self.params.B, self.params.Gamma])
+        theta = stack[self.mask]
+        floor = np.asarray(FD_FLOOR)[np.nonzero(self.mask)[0]]
+        x = [theta]
+        lb = [np.full(self.n_theta, -np.inf)]
+        ub = [np.full(self.n_theta, np.inf)]
+        steps = [FD_RELATIVE * np.maximum(np.abs(theta), floor)]
+        for s in self.slots:
+            v = self._value(s)
+            xv = (np.log(v) if v > 0 else s.upper) if s.log else v
+            xv = float(np.clip(xv, s.lower, s.upper))
+            x.append(np.array([xv]))
+            lb.append(np.array([s.lower]))
+            ub.append(np.array([s.upper]))
+            h = FD_RELATIVE * (1.0 if s.log else max(abs(xv), EFFECT_FLOOR))
+            # a step that would leave the bounds goes the other way
+            steps.append(np.array([-h if xv + h > s.upper else h]))
+        return np.concatenate(x), np.concatenate(lb), np.concatenate(ub), np.concatenate(steps)
+
+    def unpack(self, x: FloatArray) -> tuple[BoucWenParams, list[dict[str, Any]]]:
+        """The core and the effect tables at ``x``.
+
+        Parameters
+        ----------
+        x : ndarray, shape (size,)
+            The parameter vector.
+
+        Returns
+        -------
+        (BoucWenParams, list of dict)
+            The core and fresh copies of the effect tables.
+        """
+        stack = np.stack([self.params.D, self.params.A, self.params.B, self.params.Gamma])
+        stack[self.mask] = x[: self.n_theta]
+        p = BoucWenParams(D=stack[0], A=stack[1], B=stack[2], Gamma=stack[3], inputs=self.params.inputs,
+                          outputs=self.params.outputs)
+        tables = copy.deepcopy(self.tables)
+        for s, xv in zip(self.slots, x[self.n_theta:]):
+            v = float(np.exp(xv)) if s.log else float(xv)
+            if s.index:
+                target = tables[s.table][s.key]
+                for i in s.index[:-1]:
+                    target = target[i]
+                target[s.index[-1]] = v
+            else:
+                tables[s.table][s.key] = v
+        return p, tables
+
+
+@dataclass(frozen=True)
+class _Record:
+    t: FloatArray
+    U: FloatArray
+    Y: FloatArray
+    rate_hz: float
+
+
+class Problem:
+    """The residual of augmented models on the units of a diagnosis.
+
+    Parameters
+    ----------
+    records : sequence of Record
+        The records.
+    units : sequence of (int, ndarray of bool)
+        The scored units (a record and its samples).
+    sigma : ndarray, shape (n,)
+        Noise floor per output, µm (the residual is scaled by it).
+    drift : bool
+        Project the drift terms out of every unit, beside its offset.
+    """
+
+    def __init__(self, records: Sequence[Record], units: Sequence[Unit], sigma: FloatArray, drift: bool) -> None:
+        self.records: list[_Record] = []
+        for r in records:
+            s = thin_slice(r)
+            t = r.t[s]
+            rate = (t.size - 1) / max(float(t[-1] - t[0]), 1e-12)
+            self.records.append(_Record(t, np.ascontiguousarray(r.U[s]), np.ascontiguousarray(r.Y[s]), rate))
+        self.units = list(units)
+        self.sigma = np.asarray(sigma, dtype=np.float64)
+        self.rows: list[NDArray[np.int64]] = []
+        self.bases: list[FloatArray] = []
+        for q, mask in self.units:
+            idx = np.flatnonzero(mask[thin_slice(records[q])])
+            idx = idx[:: max(1, int(np.ceil(idx.size / RESIDUAL_ROWS)))]
+            self.rows.append(idx)
+            Q, _ = np.linalg.qr(_nuisance(self.records[q].t[idx], drift))
+            self.bases.append(Q)
+
+    @property
+    def rate_hz(self) -> float:
+        """The highest sample rate of the simulated records, Hz."""
+        return max(r.rate_hz for r in self.records)
+
+    def _core(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], q: int
+              ) -> tuple[Any, FloatArray, FloatArray]:
+        r = self.records[q]
+        fx = build_augmented(params, tables, sample_rate_hz=r.rate_hz)
+        Uc = apply_inputs(fx, r.t, r.U, _RNG)
+        return fx, Uc, simulate(params, Uc)
+
+    def _scored(self, Y: FloatArray, u: int) -> FloatArray:
+        q = self.units[u][0]
+        idx = self.rows[u]
+        res = (self.records[q].Y[idx] - Y[idx]) / self.sigma
+        Q = self.bases[u]
+        return (res - Q @ (Q.T @ res)).ravel()
+
+    def simulate(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], q: int) -> FloatArray:
+        """Output of the augmented model on record ``q``'s simulated samples.
+
+        Parameters
+        ----------
+        params : BoucWenParams
+            The core.
+        tables : sequence of mapping
+            The predictive effects.
+        q : int
+            The record.
+
+        Returns
+        -------
+        ndarray, shape (N, n)
+            Displacements, µm.
+        """
+        fx, Uc, Yc = self._core(params, tables, q)
+        return apply_outputs(fx, self.records[q].t, Uc, Yc, _RNG)
+
+    def residual(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], units: Sequence[int]
+                 ) -> FloatArray:
+        """The stacked projected residual (measured minus model, in noise floors) of ``units``.
+
+        Parameters
+        ----------
+        params : BoucWenParams
+            The core.
+        tables : sequence of mapping
+            The predictive effects.
+        units : sequence of int
+            The scored units, in the order of the stacking.
+
+        Returns
+        -------
+        ndarray, shape (m,)
+            Per unit its rows times outputs, row-major.
+        """
+        sims: dict[int, FloatArray] = {}
+        parts = []
+        for u in units:
+            q = self.units[u][0]
+            if q not in sims:
+                sims[q] = self.simulate(params, tables, q)
+            parts.append(self._scored(sims[q], u))
+        return np.concatenate(parts)
+
+    def unit_errors(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], u: int) -> FloatArray:
+        """Per output, the sum of squares of unit ``u``'s projected residual.
+
+        Parameters
+        ----------
+        params : BoucWenParams
+            The core.
+        tables : sequence of mapping
+            The predictive effects.
+        u : int
+            The unit.
+
+        Returns
+        -------
+        ndarray, shape (n,)
+            In noise floors squared.
+        """
+        r = self.residual(params, tables, [u]).reshape(-1, self.sigma.size)
+        return np.sum(r**2, axis=0)
+
+    def jacobian(self, layout: Layout, x: FloatArray, f0: FloatArray, steps: FloatArray, units: Sequence[int]
+                 ) -> FloatArray:
+        """Forward-difference Jacobian of :meth:`residual` at ``x``.
+
+        Parameters
+        ----------
+        layout : Layout
+            The parameters.
+        x : ndarray, shape (size,)
+            The point.
+        f0 : ndarray, shape (m,)
+            The residual at ``x``.
+        steps : ndarray, shape (size,)
+            Signed steps (:meth:`Layout.pack`).
+        units : sequence of int
+            The scored units.
+
+        Returns
+        -------
+        ndarray, shape (m, size)
+        """
+        params, tables = layout.unpack(x)
+        records = sorted({self.units[u][0] for u in units})
+        cached = {q: self._core(params, tables, q) for q in records}
+
+        def column(c: int) -> FloatArray:
+            xc = x.copy()
+            xc[c] += steps[c]
+            p, tabs = layout.unpack(xc)
+            reruns_core = c < layout.n_theta or layout.slots[c - layout.n_theta].core
+            sims: dict[int, FloatArray] = {}
+            for q in records:
+                if reruns_core:
+                    sims[q] = self.simulate(p, tabs, q)
+                else:
+                    _fx, Uc, Yc = cached[q]
+                    fx = build_augmented(p, tabs, sample_rate_hz=self.records[q].rate_hz)
+                    sims[q] = apply_outputs(fx, self.records[q].t, Uc, Yc, _RNG)
+            return (np.concatenate([self._scored(sims[self.units[u][0]], u) for u in units]) - f0) / steps[c]
+
+        J = np.empty((f0.size, x.size), order="F")
+        cols = [(lambda c=c: column(c)) for c in range(x.size)]
+        return parallel_columns(cols, J)
+
+
+@dataclass(frozen=True)
+class Refit:
+    """A refitted augmented model.
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The core.
+    tables : list of dict
+        The predictive effects.
+    x : ndarray
+        The parameter vector (:class:`Layout`).
+    result : LSQResult
+        The solver's report (its ``jac`` the last Jacobian).
+    """
+
+    params: BoucWenParams
+    tables: list[dict[str, Any]]
+    x: FloatArray
+    result: LSQResult
+
+
+def refit_model(problem: Problem, layout: Layout, units: Sequence[int], *, max_nfev: int = FULL_EVALS,
+          jacobian: FloatArray | None = None) -> Refit:
+    """Refit ``layout``'s model on ``units`` by Levenberg-Marquardt from its start.
+
+    Parameters
+    ----------
+    problem : Problem
+        The residual.
+    layout : Layout
+        The parameters and their start.
+    units : sequence of int
+        The fit units.
+    max_nfev : int
+        Budget of residual evaluations.
+    jacobian : ndarray, optional
+        A Jacobian to keep throughout (rows of ``units``, columns of ``layout``): each step is then a
+        Gauss-Newton step with it on the true residual (accepted only when the cost falls).
+
+    Returns
+    -------
+    Refit
+    """
+    x0, lb, ub, steps = layout.pack()
+
+    def fun(x: FloatArray) -> FloatArray:
+        return problem.residual(*layout.unpack(x), units)
+
+    def jac(x: FloatArray, f: FloatArray) -> FloatArray:
+        if jacobian is not None:
+            return jacobian
+        return problem.jacobian(layout, x, f, steps, units)
+
+    res = levenberg_marquardt(fun, jac, x0, lb, ub, max_nfev=max_nfev, tol=1e-6)
+    params, tables = layout.unpack(res.x)
+    return Refit(params, tables, res.x, res)
+
+
+@dataclass(frozen=True)
+class KeptJacobian:
+    """A Jacobian split by unit, with each unit's normal matrix, to be kept over refits on subsets of its units.
+
+    Parameters
+    ----------
+    blocks : dict of int to ndarray
+        Per unit, its rows of the Jacobian, shape (m_u, p).
+    normals : dict of int to ndarray
+        Per unit, ``blocks[u].T @ blocks[u]``, shape (p, p).
+    """
+
+    blocks: dict[int, FloatArray]
+    normals: dict[int, FloatArray]
+
+    @classmethod
+    def split(cls, problem: Problem, units: Sequence[int], J: FloatArray) -> KeptJacobian:
+        """Split a Jacobian of ``problem.residual`` by unit.
+
+        Parameters
+        ----------
+        problem : Problem
+            The residual.
+        units : sequence of int
+            The units of ``J``'s rows, in that order.
+        J : ndarray, shape (m, p)
+            The Jacobian.
+
+        Returns
+        -------
+        KeptJacobian
+        """
+        n = problem.sigma.size
+        blocks, normals, start = {}, {}, 0
+        for u in units:
+            stop = start + problem.rows[u].size * n
+            blocks[u] = J[start:stop]
+            normals[u] = blocks[u].T @ blocks[u]
+            start = stop
+        return cls(blocks, normals)
+
+
+def refit_frozen(problem: Problem, layout: Layout, units: Sequence[int], kept: KeptJacobian, *,
+                 max_nfev: int = FOLD_EVALS) -> Refit:
+    """Refit ``layout``'s model on ``units`` by Gauss-Newton steps with a kept Jacobian, on the true residual.
+
+    Each step solves the scaled normal equations of the kept Jacobian (factorised once, scaled to a unit diagonal
+    and ridged by ``selection.RIDGE`` as the linear design) for the current residual and is shortened (by 4, down to ``FROZEN_MIN_STEP``) until the cost falls; at most ``max_nfev``
+    residual evaluations.
+
+    Parameters
+    ----------
+    problem : Problem
+        The residual.
+    layout : Layout
+        The parameters and their start.
+    units : sequence of int
+        The fit units.
+    kept : KeptJacobian
+        The Jacobian, with a block for every unit of ``units`` (columns of ``layout``).
+    max_nfev : int
+        Budget of residual evaluations.
+
+    Returns
+    -------
+    Refit
+    """
+    x, lb, ub, _ = layout.pack()
+    n = problem.sigma.size
+    sizes = [problem.rows[u].size * n for u in units]
+    bounds = np.cumsum([0, *sizes])
+
+    def fun(v: FloatArray) -> FloatArray:
+        return problem.residual(*layout.unpack(v), units)
+
+    def gradient(r: FloatArray) -> FloatArray:
+        return np.sum([kept.blocks[u].T @ r[bounds[i]:bounds[i + 1]] for i, u in enumerate(units)], axis=0)
+
+    A = np.sum([kept.normals[u] for u in units], axis=0)
+    d = np.sqrt(np.maximum(np.diag(A), 1e-300))
+    As = A / np.outer(d, d)
+    w, V = np.linalg.eigh(As)
+    inv_w = 1.0 / (np.maximum(w, 0.0) + RIDGE)  # ridged as the linear design: directions the fit units barely
+    #                                              determine take only a short step
+    r = fun(x)
+    cost = float(r @ r)
+    nfev, steps, accepted = 1, 0, True
+    while nfev < max_nfev:
+        step = -(V @ ((V.T @ (gradient(r) / d)) * inv_w)) / d
+        alpha, accepted = 1.0, False
+        while nfev < max_nfev and alpha >= FROZEN_MIN_STEP:
+            x_new = np.clip(x + alpha * step, lb, ub)
+            r_new = fun(x_new)
+            nfev += 1
+            c_new = float(r_new @ r_new)
+            if np.isfinite(c_new) and c_new < cost:
+                x, r, cost, accepted = x_new, r_new, c_new, True
+                break
+            alpha /= 4
+        if not accepted:
+            break
+        steps += 1
+    params, tables = layout.unpack(x)
+    result = LSQResult(x=x, fun=r, cost=0.5 * cost, nfev=nfev, njev=0, converged=not accepted,
+                       message=f"{steps} Gauss-Newton steps with the kept Jacobian", seconds=0.0, jac=None)
+    return Refit(params, tables, x, result)
