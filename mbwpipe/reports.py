@@ -144,7 +144,14 @@ def gap_markdown(g: Gap) -> str:
     nf = report["where"]["noise_floor_um"]
     L += ["", "Noise floor: " + ", ".join(f"{k} {1000 * x:.1f} nm" for k, x in nf.items()) + ".", ""]
     if report["augmented"]["effects"]:
-        L += ["## Augmented model", "", "```json"]
+        L += ["## Augmented model", "", report["augmented"].get("note", "the chosen effects") + "."]
+        fit = report["augmented"].get("refit")
+        if fit:
+            m = max(int(fit["samples"]), 1)
+            L += ["", f"χ² per scored sample (in noise powers): linear start {fit['chi2_linear_start'] / m:.3g}, "
+                      f"refitted {fit['chi2'] / m:.3g} ({fit['evaluations']} evaluations, {fit['jacobians']} "
+                      f"Jacobians: {fit['message']})."]
+        L += ["", "```json"]
         L += [json.dumps(report["augmented"]["effects"], indent=1), "```", ""]
     return "\n".join(L)
 

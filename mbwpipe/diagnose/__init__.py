@@ -23,9 +23,11 @@ package (one per step of the method):
    the gap is attributed among the found effects by Shapley values.  ``none`` when the residual is at
    the noise floor, ``unexplained`` when a structured residual remains that no candidate explains,
    ``insufficient excitation`` for a candidate the data cannot test.
-3. *How far* (:mod:`.heldout`): the held-out RMS gap before (classical model re-adjusted
-   without the record) and after (augmented, chosen and fitted without the
-   record), per axis and overall, and the shrinkage 1 - after/before.  With
+3. *How far* (:mod:`.refit`, :mod:`.heldout`): the augmented model (the Bouc-Wen core and the chosen
+   effects' parameters together) refitted by nonlinear least squares on the simulated residual of every
+   record, from the linear fit; then the held-out RMS gap before (the classical model refitted without the
+   record) and after (augmented, the effects chosen and the model refitted without the record), per axis
+   and overall, and the shrinkage 1 - after/before.  With
    a single record, its later part (``SPLIT_FRACTION``) is held out, the
    simulation running through the earlier part so that the hysteresis state
    carries over.

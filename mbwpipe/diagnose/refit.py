@@ -322,9 +322,13 @@ class Problem:
         records = sorted({self.units[u][0] for u in units})
         cached = {q: self._core(params, tables, q) for q in records}
 
+        _, lb, ub, _ = layout.pack()
+        # a step that would leave the bounds (the point may have reached one) goes the other way
+        signed = np.where((x + steps > ub) | (x + steps < lb), -steps, steps)
+
         def column(c: int) -> FloatArray:
             xc = x.copy()
-            xc[c] += steps[c]
+            xc[c] += signed[c]
             p, tabs = layout.unpack(xc)
             reruns_core = c < layout.n_theta or layout.slots[c - layout.n_theta].core
             sims: dict[int, FloatArray] = {}
@@ -335,7 +339,7 @@ class Problem:
                     _fx, Uc, Yc = cached[q]
                     fx = build_augmented(p, tabs, sample_rate_hz=self.records[q].rate_hz)
                     sims[q] = apply_outputs(fx, self.records[q].t, Uc, Yc, _RNG)
-            return (np.concatenate([self._scored(sims[self.units[u][0]], u) for u in units]) - f0) / steps[c]
+            return (np.concatenate([self._scored(sims[self.units[u][0]], u) for u in units]) - f0) / signed[c]
 
         J = np.empty((f0.size, x.size), order="F")
         cols = [(lambda c=c: column(c)) for c in range(x.size)]
