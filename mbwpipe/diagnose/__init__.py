@@ -55,7 +55,7 @@ from ..model import BoucWenParams
 from .candidates import CANDIDATES, build
 from .heldout import SPLIT_FRACTION, augmented, heldout
 from .records import noise_floor, records
-from .refit import FULL_EVALS, Layout, Problem, refit_model
+from .refit import Layout, Problem, better_start, budgets, refit_model, without_effects
 from .selection import ADD_FLOOR, ADD_FRACTION, DRIFT, STRUCTURED, select
 from .where import localise
 
@@ -149,15 +149,21 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
     lin_params, lin_effects = augmented(design, units, params, rec, chosen, axes_idx)
     problems = {d: Problem(recs, units, sigma, d) for d in (False, True)}
     problem = problems[DRIFT in chosen]
+    everything = list(range(len(units)))
     layout = Layout(lin_params if chosen else params, lin_effects, problem.rate_hz)
+    r0 = problem.residual(*layout.unpack(layout.pack()[0]), everything)
+    start_cost = float(r0 @ r0)
+    linear = layout
+    layout = better_start(problem, everything, [linear, Layout(params, without_effects(linear.tables),
+                                                               problem.rate_hz)])
     say("how far: the augmented model refitted by nonlinear least squares")
-    full = refit_model(problem, layout, list(range(len(units))), max_nfev=FULL_EVALS if chosen else 1)
+    full_evals, fold_evals = budgets(r0.size, layout.size)
+    full = refit_model(problem, layout, everything, max_nfev=full_evals if chosen else 1)
     say("how far: held-out gap before and after, both models refitted without each record")
-    held = heldout(design, units, recs, rec, params, chosen, axes_idx, full, layout, problems, split_note, sigma)
+    held = heldout(design, units, recs, rec, params, chosen, axes_idx, full, layout, problems, split_note, sigma,
+                   fold_evals=fold_evals)
     aug_params = full.params if chosen else params
     effects = [*full.tables, *(e for e in lin_effects if e["type"] == "drift")]
-    r0 = problem.residual(*layout.unpack(layout.pack()[0]), list(range(len(units))))
-    start_cost = float(r0 @ r0)
     gap = Gap(
         inputs=tuple(rec.inputs), outputs=tuple(rec.outputs), verdict=verdict, candidates=choice["candidates"],
         attribution=choice["attribution"], where=where, heldout=held,
@@ -170,8 +176,9 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
         augmented={"effects": list(effects),
                    "note": "the Bouc-Wen parameters and the chosen effects' parameters refitted together by "
                            "nonlinear least squares (Levenberg-Marquardt on the simulated residual, from the "
-                           "linearised fit) on every record",
-                   "refit": {"chi2_linear_start": start_cost, "chi2": 2 * full.result.cost,
+                           "linearised fit, or from the classical model when that is closer) on every record",
+                   "refit": {"chi2_linear_start": start_cost, "start": "linear" if layout is linear else "classical",
+                             "chi2": 2 * full.result.cost,
                              "samples": int(full.result.fun.size), "evaluations": full.result.nfev,
                              "jacobians": full.result.njev, "converged": bool(full.result.converged),
                              "message": full.result.message}},

@@ -14,7 +14,7 @@ from ..formats.recording import Recording
 from ..model import BoucWenParams, free_entries
 from .candidates import CANDIDATES, Design, Unit
 from .records import FloatArray, Record
-from .refit import KeptJacobian, Layout, Problem, Refit, refit_frozen
+from .refit import FOLD_EVALS, KeptJacobian, Layout, Problem, Refit, better_start, refit_frozen, without_effects
 from .selection import DRIFT, columns, family, form, select, solve
 
 SPLIT_FRACTION = 0.3  # with a single record, its last part held out
@@ -22,7 +22,7 @@ SPLIT_FRACTION = 0.3  # with a single record, its last part held out
 
 def _fold(u: int, design: Design, units: Sequence[Unit], params: BoucWenParams, rec: Recording,
           problems: dict[bool, Problem], before_J: KeptJacobian, full_J: KeptJacobian | None, full_key: tuple[Any, ...],
-          chosen: Sequence[str], effect_axes: dict[str, list[int]]) -> tuple[FloatArray, FloatArray]:
+          chosen: Sequence[str], effect_axes: dict[str, list[int]], evals: int) -> tuple[FloatArray, FloatArray]:
     """Unit ``u``'s error (per output, in noise floors squared) under the classical and the augmented model,
     each refitted on the other units."""
     everything = list(range(len(units)))
@@ -36,20 +36,21 @@ def _fold(u: int, design: Design, units: Sequence[Unit], params: BoucWenParams, 
         pick, axes = list(chosen), dict(effect_axes)
     plain = problems[False]
     start0 = Layout(params, [], plain.rate_hz)
-    before = refit_frozen(plain, start0, train, before_J)
+    before = refit_frozen(plain, start0, train, before_J, max_nfev=evals)
     e0 = plain.unit_errors(before.params, before.tables, u)
     if not pick:
         return e0, e0
     lin_params, tables = augmented(sub, sub_units, params, rec, pick, axes)
     problem = problems[DRIFT in pick]
-    layout = Layout(lin_params, tables, problem.rate_hz)
+    layout = better_start(problem, train, [Layout(lin_params, tables, problem.rate_hz),
+                                           Layout(before.params, without_effects(tables), problem.rate_hz)])
     if full_J is not None and (tuple(sorted(pick)), _structure(layout)) == full_key:
         kept = full_J
     else:  # other effects or axes than on every unit: the Jacobian at the fold's own start, kept
         x0, _, _, steps = layout.pack()
         J = problem.jacobian(layout, x0, problem.residual(*layout.unpack(x0), train), steps, train)
         kept = KeptJacobian.split(problem, train, J)
-    after = refit_frozen(problem, layout, train, kept)
+    after = refit_frozen(problem, layout, train, kept, max_nfev=evals)
     return e0, problem.unit_errors(after.params, after.tables, u)
 
 
@@ -59,8 +60,8 @@ def _structure(layout: Layout) -> tuple[Any, ...]:
 
 def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], rec: Recording,
             params: BoucWenParams, chosen: Sequence[str], effect_axes: dict[str, list[int]], full: Refit,
-            full_layout: Layout, problems: dict[bool, Problem], split_note: str | None, sigma: FloatArray
-            ) -> dict[str, Any]:
+            full_layout: Layout, problems: dict[bool, Problem], split_note: str | None, sigma: FloatArray, *,
+            fold_evals: int = FOLD_EVALS) -> dict[str, Any]:
     """The ``heldout`` section: each unit predicted by models refitted (and the effects chosen) without it.
 
     Per held-out unit the effects are chosen again on the other units (linearised selection); the classical
@@ -95,6 +96,8 @@ def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], re
         How a single record was split, when it was.
     sigma : ndarray, shape (n,)
         Noise floor per output, µm.
+    fold_evals : int
+        Budget of residual evaluations of each fold's refit (:func:`.refit.budgets`).
 
     Returns
     -------
@@ -113,7 +116,7 @@ def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], re
     full_key = (tuple(sorted(chosen)), _structure(full_layout))
     with ThreadPoolExecutor(max_workers=min(os.cpu_count() or 1, len(units))) as pool:
         errs = list(pool.map(lambda u: _fold(u, design, units, params, rec, problems, before_J, full_J, full_key,
-                                             chosen, effect_axes), everything))
+                                             chosen, effect_axes, fold_evals), everything))
     before = np.sum([e[0] for e in errs], axis=0)
     after = np.sum([e[1] for e in errs], axis=0)
     rows = sum(plain.rows[u].size for u in everything)

@@ -41,8 +41,12 @@ from .selection import RIDGE
 RESIDUAL_ROWS = 20_000  # scored samples per unit at most (a stride; the simulation runs on every sample)
 FD_RELATIVE = 1e-6  # relative forward-difference step
 EFFECT_FLOOR = 1e-2  # absolute floor of a linear effect parameter's step scale (creep weight, even fraction)
-FULL_EVALS = 8  # residual evaluations of the refit on every unit
-FOLD_EVALS = 6  # of each held-out fold's refit (started from its own linear fit, the full refit's Jacobian kept)
+FULL_EVALS = 8  # residual evaluations of the refit on every unit, on a large problem ...
+FULL_WORK = 6e7  # ... given by this budget of Jacobian entries (rows x parameters) ...
+FULL_EVALS_MAX = 40  # ... and up to this many on small ones (a deterministic budget: no wall clock)
+FOLD_EVALS = 6  # of each held-out fold's refit (the full refit's Jacobian kept), on a large problem ...
+FOLD_WORK = 2e6  # ... given by this budget of residual rows per fold ...
+FOLD_EVALS_MAX = 20  # ... and up to this many on small ones
 FROZEN_MIN_STEP = 1.0 / 256  # the shortest fraction of a kept-Jacobian step tried
 AMPLIFIER_HZ = (10.0, 1e7)  # bounds of the amplifier bandwidth, Hz
 _RNG = np.random.default_rng(0)  # the predictive effects draw nothing
@@ -168,6 +172,84 @@ class Layout:
             else:
                 tables[s.table][s.key] = v
         return p, tables
+
+
+def budgets(rows: int, size: int) -> tuple[int, int]:
+    """Residual evaluations of the full refit and of each held-out fold for a problem of ``rows`` scored
+    residual entries and ``size`` parameters (more iterations where each costs little; deterministic).
+
+    Parameters
+    ----------
+    rows, size : int
+        Residual entries on every unit, parameters.
+
+    Returns
+    -------
+    (int, int)
+        Budgets of the full refit and of each fold.
+    """
+    full = int(np.clip(4 * FULL_WORK / max(rows * size, 1), FULL_EVALS, FULL_EVALS_MAX))
+    fold = int(np.clip(FOLD_WORK / max(rows, 1), FOLD_EVALS, FOLD_EVALS_MAX))
+    return full, fold
+
+
+def without_effects(tables: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The same tables (the same :class:`Layout` slots) with every effect's magnitude at zero.
+
+    Creep weights, even fractions and the modes' shares become 0, the amplifier's bandwidth the upper bound
+    of ``AMPLIFIER_HZ`` (no lag); mode frequencies and dampings are kept (they move once a share does).
+
+    Parameters
+    ----------
+    tables : sequence of mapping
+        Effect tables (as :func:`mbwpipe.diagnose.heldout.augmented` writes them).
+
+    Returns
+    -------
+    list of dict
+    """
+    out = []
+    for tab in tables:
+        t = copy.deepcopy(dict(tab))
+        if t["type"] == "creep":
+            t["weights"] = [[0.0] * len(w) for w in t["weights"]]
+        elif t["type"] == "asymmetry":
+            t["even_fraction"] = [0.0] * len(t["even_fraction"])
+        elif t["type"] == "dynamics":
+            for key in ("weight", "weight2"):
+                if key in t:
+                    t[key] = [0.0] * len(t[key])
+            if "mode2_hz" in t:
+                t["amplifier_hz"] = AMPLIFIER_HZ[1]
+        out.append(t)
+    return out
+
+
+def better_start(problem: Problem, units: Sequence[int], layouts: Sequence[Layout]) -> Layout:
+    """Of the layouts (the same slots, other starts), the one whose start has the lowest cost on ``units``.
+
+    The linear fit is a single Gauss-Newton step from the classical model: far from it (a large effect that
+    the core's re-adjustment partly cancels), its start can be worse than the classical model itself.
+
+    Parameters
+    ----------
+    problem : Problem
+        The residual.
+    units : sequence of int
+        The fit units.
+    layouts : sequence of Layout
+        The candidate starts.
+
+    Returns
+    -------
+    Layout
+    """
+    def cost(layout: Layout) -> float:
+        r = problem.residual(*layout.unpack(layout.pack()[0]), units)
+        c = float(r @ r)
+        return c if np.isfinite(c) else np.inf
+
+    return min(layouts, key=cost)
 
 
 @dataclass(frozen=True)
