@@ -21,13 +21,15 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# on every core (pytest-xdist); tests marked with one xdist_group run on one worker, sharing its cached scenarios
+# on every core (pytest-xdist), one process per core, each with one thread (its own and numpy's BLAS: threads
+# beside the other processes only contend); tests marked with one xdist_group run on one worker, sharing a cached run
+ONE_THREAD := MBWPIPE_THREADS=1 OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadgroup --durations=10
+	$(ONE_THREAD) $(BIN)/python -m pytest -q -n auto --dist loadgroup --durations=10
 
 # the same without the end-to-end runs marked slow (a quick check while editing)
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadgroup -m "not slow"
+	$(ONE_THREAD) $(BIN)/python -m pytest -q -n auto --dist loadgroup -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench.py

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from typing import Literal
 
-import os
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -27,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
+from . import _threads
 
 FloatArray = NDArray[np.float64]
 
@@ -87,7 +88,7 @@ def parallel_columns(columns: Sequence[Callable[[], FloatArray]], out: FloatArra
     ndarray, shape (m, c)
         ``out``.
     """
-    workers = min(os.cpu_count() or 1, len(columns))
+    workers = _threads.workers(len(columns))
     if workers > 1 and out.size > 200_000:
         def one(c: int) -> None:
             out[:, c] = columns[c]()

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from . import _threads
 from .errors import InputError
 from .formats.blind import BlindResult
 
@@ -225,7 +226,8 @@ def blind(trials: int, *, start: int = 0, jobs: int = 0, suite: str = "standard"
     else:
         import multiprocessing as mp
 
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        with _threads.shared_by(min(workers, trials)), ProcessPoolExecutor(max_workers=workers,
+                                                                           mp_context=mp.get_context("spawn")) as pool:
             for res in pool.map(run_trial, seeds, [suite] * len(seeds), [campaign] * len(seeds)):
                 results.append(res)
                 if progress:

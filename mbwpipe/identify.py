@@ -66,6 +66,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from . import _threads
 from ._arrays import column_ranges
 from ._kernels import path_kernel
 from ._lsq import SOLVERS, LSQResult, difference_columns, parallel_columns
@@ -1057,8 +1058,7 @@ def fit_quality(params: BoucWenParams, rec: Recording, *, offsets: bool = True,
     transfers: dict[str, dict[str, list[float]]] = {}
     states = initial_states or {}
     exps = [e for e in rec.experiments if experiments is None or e.name in experiments]
-    workers = min(os.cpu_count() or 1, len(exps))
-    with ThreadPoolExecutor(max_workers=max(workers, 1)) as pool:  # the kernels release the GIL
+    with ThreadPoolExecutor(max_workers=_threads.workers(len(exps))) as pool:  # the kernels release the GIL
         models = list(pool.map(lambda e: simulate(params, e.U, h0=states.get(e.name)), exps))
     for e, Ym in zip(exps, models):
         r = e.Y - Ym

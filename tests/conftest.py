@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -105,21 +107,53 @@ def realistic_fit(realistic_rec):
     return identify(realistic_rec)
 
 
-@pytest.fixture(scope="session")
-def scenario4_chain(tmp_path_factory):
-    """The command-line chain scenario -> identify -> diagnose on blind scenario 4 (creep), run once a session.
+@dataclass(frozen=True)
+class Chain:
+    """The command-line chain scenario -> identify -> diagnose on one blind scenario, its files read back.
 
-    Returns the folder and the diagnose command's result; the files are r.mcap, t.json (truth), p.json,
-    gap.json, gap.md and aug.json.
+    The files in ``folder`` are r.mcap, t.json (truth), p.json, gap.json, gap.md and aug.json.
+    """
+
+    folder: Path
+    scenario: Any  # mbwpipe.scenario.Scenario, the truth (read by the tests only)
+    diagnose: Any  # the CLI result of ``diagnose``
+    rec: Any  # Recording, read back from r.mcap
+    params: Any  # BoucWenParams, read back from p.json
+    gap: Any  # Gap, read back from gap.json
+    aug: Any  # ParamsFile, read back from aug.json
+
+
+@pytest.fixture(scope="session")
+def scenario_chain(tmp_path_factory):
+    """``chain(seed)``: the command-line chain on blind scenario ``seed``, run once a session per seed.
+
+    Tests of one seed share its run; tests of seed 4 (creep) in several modules carry
+    ``xdist_group("scenario4")`` so that one worker runs them (make test: loadgroup).
     """
     from typer.testing import CliRunner
 
     from mbwpipe.cli import app
+    from mbwpipe.formats.gap import read_gap
+    from mbwpipe.formats.params import read_params_file
+    from mbwpipe.formats.recording import read_recording
+    from mbwpipe.scenario import draw
 
-    d = tmp_path_factory.mktemp("scenario4")
-    run = lambda *a: CliRunner().invoke(app, [str(x) for x in a])
-    assert run("scenario", "--seed", 4, "-o", d / "r.mcap", "--truth", d / "t.json", "-q").exit_code == 0
-    assert run("identify", d / "r.mcap", "-o", d / "p.json", "-q").exit_code == 0
-    res = run("diagnose", d / "r.mcap", "--params", d / "p.json", "-o", d / "gap.json", "--report", d / "gap.md",
-              "--augmented", d / "aug.json", "-q")
-    return d, res
+    done: dict[int, Chain] = {}
+
+    def chain(seed: int) -> Chain:
+        if seed not in done:
+            d = tmp_path_factory.mktemp(f"scenario{seed}")
+            run = lambda *a: CliRunner().invoke(app, [str(x) for x in a])
+            res = run("scenario", "--seed", seed, "-o", d / "r.mcap", "--truth", d / "t.json", "-q")
+            assert res.exit_code == 0, res.output
+            res = run("identify", d / "r.mcap", "-o", d / "p.json", "-q")
+            assert res.exit_code == 0, res.output
+            res = run("diagnose", d / "r.mcap", "--params", d / "p.json", "-o", d / "gap.json",
+                      "--report", d / "gap.md", "--augmented", d / "aug.json", "-q")
+            assert res.exit_code == 0, res.output
+            done[seed] = Chain(d, draw(seed), res, read_recording(d / "r.mcap"),
+                               read_params_file(d / "p.json").params, read_gap(d / "gap.json"),
+                               read_params_file(d / "aug.json"))
+        return done[seed]
+
+    return chain

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import json
 
 import numpy as np
@@ -18,8 +17,7 @@ from mbwpipe.cli import app
 from mbwpipe.diagnose import VERDICTS, diagnose
 from mbwpipe.diagnose.candidates import FORMS
 from mbwpipe.errors import InputError
-from mbwpipe.formats.gap import gap_document, read_gap
-from mbwpipe.formats.params import read_params_file
+from mbwpipe.formats.gap import gap_document
 from mbwpipe.formats.recording import Recording
 from mbwpipe.formats.rig import load_rig, parse_rig
 from mbwpipe.identify import identify
@@ -27,37 +25,32 @@ from mbwpipe.ingest import ingest
 from mbwpipe.scenario import OPEN_SET, draw, record
 
 
-# one worker runs this module with the tests elsewhere that share its session fixtures (make test: loadgroup)
-pytestmark = pytest.mark.xdist_group("diagnose")
-
-
-@functools.cache
-def diagnosed(seed):
-    """The scenario of ``seed``, its recording, the classical model and the diagnosis (computed once a session)."""
-    sc = draw(seed)
-    rec = record(sc)
-    params = identify(rec).params
-    return sc, rec, params, diagnose(rec, params)
+SCENARIO4 = pytest.mark.xdist_group("scenario4")  # the tests sharing seed 4's run (conftest.scenario_chain)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [1, 4, 6, 0, 2, 11])  # none, creep, dynamics, asymmetry, drift, play
-def test_verdicts_on_scenarios(seed):
-    sc, _, _, d = diagnosed(seed)
-    v = d.gap.verdict
+@pytest.mark.parametrize("seed", [1, pytest.param(4, marks=SCENARIO4), 6, 0, 2, 11])  # none, creep, dynamics, asymmetry,
+#                                                                                    drift, play
+def test_verdicts_on_scenarios(seed, scenario_chain):
+    c = scenario_chain(seed)
+    sc, gap = c.scenario, c.gap
+    v = gap.verdict
     expected = "unexplained" if sc.effect in OPEN_SET else sc.effect  # an open-set effect has no known name
     assert v["effect"] == expected, (sc.effect, sc.axes, v)
     if sc.effect in ("creep", "dynamics", "asymmetry", "drift"):
         assert set(v["axes"]) <= {"x", "y", "z"} and set(sc.axes) & set(v["axes"])
-        shrink = np.mean([d.gap.heldout["shrinkage"][a] for a in sc.axes])
+        shrink = np.mean([gap.heldout["shrinkage"][a] for a in sc.axes])
         assert shrink > 0.2
     if sc.effect == "none":
-        assert d.effects == ()
+        assert c.aug.effects == ()
 
 
-def test_output_contract():
-    _, rec, _, d = diagnosed(4)
-    r = json.loads(json.dumps(gap_document(d.gap)))  # JSON-serialisable
+@SCENARIO4
+def test_output_contract(scenario_chain):
+    c = scenario_chain(4)
+    rec = c.rec
+    r = json.loads((c.folder / "gap.json").read_text())
+    assert gap_document(c.gap) == r  # what was written is what is read back
     assert r["format"] == "mbwpipe.gap" and r["version"] == 2
     v = r["verdict"]
     assert v["effect"] in VERDICTS and isinstance(v["axes"], list)
@@ -78,14 +71,16 @@ def test_output_contract():
     assert len(r["where"]["band_rms_um"]["x<-x"]) == len(r["where"]["frequency_bands_hz"])
 
 
-def test_augmented_model_predicts_what_the_classical_misses():
-    sc, rec, params, d = diagnosed(4)  # creep
-    assert d.effects and d.effects[0]["type"] == "creep"
+@SCENARIO4
+def test_augmented_model_predicts_what_the_classical_misses(scenario_chain):
+    c = scenario_chain(4)  # creep
+    sc, rec, params, aug = c.scenario, c.rec, c.params, c.aug
+    assert aug.effects and aug.effects[0]["type"] == "creep"
     # a record it has not seen: a new hold experiment of the same rig, another seed
     rig = parse_rig(sc.rig_text)
     fresh = characterize(rig, suite="standard", seed=999).experiment("hold_" + sc.axes[0])
     y_cl = simulate(params, fresh.U)
-    y_aug = simulate_augmented(d.params, d.effects, fresh.t, fresh.U)
+    y_aug = simulate_augmented(aug.params, aug.effects, fresh.t, fresh.U)
     i = rec.outputs.index(sc.axes[0])
 
     def rms(y):
@@ -161,23 +156,28 @@ def test_score_by_hand():
     assert s["smallest_detected"]["creep"]["value"] == 0.01 and "drift" not in s["smallest_detected"]
 
 
-def test_blind_trial_reads_truth_only_after_diagnosis(monkeypatch):
+@SCENARIO4
+def test_blind_trial_reads_truth_only_after_diagnosis(monkeypatch, scenario_chain):
     import mbwpipe.diagnose
     import mbwpipe.scenario
+    from mbwpipe.diagnose import Diagnosis
 
+    chain = scenario_chain(4)
     calls: list[str] = []
     seen: list[Recording] = []
-    real_diagnose, real_truth = mbwpipe.diagnose.diagnose, mbwpipe.scenario.Scenario.truth
 
     def spy_diagnose(rec, params, **kw):
         calls.append("diagnose")
         seen.append(rec)
-        return real_diagnose(rec, params, **kw)
+        # the recording the trial hands over is the scenario's: its diagnosis is the chain's (run once a session)
+        assert np.array_equal(rec.experiment("hold_x").Y, chain.rec.experiment("hold_x").Y)
+        return Diagnosis(gap=chain.gap, params=chain.aug.params, effects=chain.aug.effects)
 
     def spy_truth(self):
         calls.append("truth")
         return real_truth(self)
 
+    real_truth = mbwpipe.scenario.Scenario.truth
     monkeypatch.setattr(mbwpipe.diagnose, "diagnose", spy_diagnose)
     monkeypatch.setattr(mbwpipe.scenario.Scenario, "truth", spy_truth)
     tr = run_trial(4)
@@ -187,37 +187,39 @@ def test_blind_trial_reads_truth_only_after_diagnosis(monkeypatch):
     assert [e["type"] for e in tr["truth"]["effects"]] == ["creep"] and tr["exact"]
 
 
-def test_blind_result_is_byte_reproducible_and_reads_back(tmp_path):
+@pytest.mark.slow
+def test_blind_on_the_command_line_is_byte_reproducible_and_reads_back(tmp_path):
     from mbwpipe.blind import blind
     from mbwpipe.formats.blind import read_blind, write_blind
 
-    a, b = blind(1, start=1, jobs=1), blind(1, start=1, jobs=1)
-    write_blind(tmp_path / "a.json", a)
-    write_blind(tmp_path / "b.json", b)
-    assert (tmp_path / "a.json").read_bytes() == (tmp_path / "b.json").read_bytes()
-    assert read_blind(tmp_path / "a.json") == a
+    res = CliRunner().invoke(app, ["blind", "--trials", "1", "--start", "4", "--jobs", "1", "-o",
+                                   str(tmp_path / "b.json"), "--report", str(tmp_path / "b.md"), "-q"])
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "b.json").read_text())["score"]["trials"] == 1
+    assert "Confusion matrix" in (tmp_path / "b.md").read_text()
+    # the same trial run again, in this process: the same bytes
+    again = blind(1, start=4, jobs=1)
+    write_blind(tmp_path / "again.json", again)
+    assert (tmp_path / "again.json").read_bytes() == (tmp_path / "b.json").read_bytes()
+    assert read_blind(tmp_path / "b.json") == again
 
 
 @pytest.mark.slow
-def test_cli_diagnose_and_blind(tmp_path, scenario4_chain):
-    runner = CliRunner()
-    run = lambda *a: runner.invoke(app, [str(x) for x in a])
-    d, res = scenario4_chain
-    assert res.exit_code == 0, res.output
-    assert "verdict creep" in res.stdout
-    aug = read_params_file(d / "aug.json")
-    assert aug.effects[0]["type"] == "creep"
+@SCENARIO4
+def test_cli_diagnose(tmp_path, scenario_chain):
+    c = scenario_chain(4)
+    d = c.folder
+    assert "verdict creep" in c.diagnose.stdout
+    assert c.aug.effects[0]["type"] == "creep"
     assert "# mbwpipe diagnosis" in (d / "gap.md").read_text()
-    assert read_gap(d / "gap.json").provenance["params"] == "p.json"
-    bad = run("diagnose", d / "r.mcap", "--params", d / "r.mcap", "-o", tmp_path / "g2.json")
+    assert c.gap.provenance["params"] == "p.json"
+    bad = CliRunner().invoke(app, ["diagnose", str(d / "r.mcap"), "--params", str(d / "r.mcap"), "-o",
+                                   str(tmp_path / "g2.json")])
     assert bad.exit_code != 0 and "Traceback" not in bad.output and not (tmp_path / "g2.json").exists()
-    res = run("blind", "--trials", 2, "--jobs", 1, "-o", tmp_path / "b.json", "--report", tmp_path / "b.md", "-q")
-    assert res.exit_code == 0, res.output
-    b = json.loads((tmp_path / "b.json").read_text())
-    assert b["score"]["trials"] == 2 and "Confusion matrix" in (tmp_path / "b.md").read_text()
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("realistic")  # shares the realistic fixtures with tests/test_effects.py
 def test_augmented_compensator_beats_the_classical_on_the_realistic_rig(realistic_rig, realistic_rec, realistic_fit):
     from mbwpipe.compensate import CompensateOptions, run_log
     from mbwpipe.evaluate import evaluate

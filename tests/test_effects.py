@@ -148,7 +148,7 @@ def test_standard_suite_definition():
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("diagnose")  # shares the realistic fixtures with tests/test_diagnose.py
+@pytest.mark.xdist_group("realistic")  # shares the realistic fixtures with tests/test_diagnose.py
 def test_classical_pipeline_on_the_realistic_rig_lands_near_the_paper(realistic_rig, realistic_rec, realistic_fit):
     rig, rec, res = realistic_rig, realistic_rec, realistic_fit
     run = run_log(res.params, builtin("triangles", res.params), rig, CompensateOptions(), baseline=None)

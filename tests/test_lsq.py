@@ -7,7 +7,6 @@ import threading
 import numpy as np
 import pytest
 
-from mbwpipe import _lsq
 from mbwpipe._lsq import STALL_STEPS, LSQResult, levenberg_marquardt, parallel_columns, solve_bounded
 
 SOLVERS = pytest.mark.parametrize("solve", [levenberg_marquardt, solve_bounded], ids=["lm", "trf"])
@@ -148,7 +147,7 @@ def forward_difference_columns(x, h=1e-6):
 
 
 def test_parallel_columns_gives_the_serial_jacobian(monkeypatch):
-    monkeypatch.setattr(_lsq.os, "cpu_count", lambda: 4)  # the threaded path, whatever the machine
+    monkeypatch.setenv("MBWPIPE_THREADS", "4")  # the threaded path, whatever the machine
     columns = forward_difference_columns(np.array([1.3, 2.0, -0.5, 0.7]))
     threads = set()
 

@@ -92,12 +92,11 @@ def test_cli_view_and_rrd_options(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("diagnose")  # shares scenario4_chain with tests/test_diagnose.py
-def test_diagnosis_view(tmp_path, scenario4_chain):
+@pytest.mark.xdist_group("scenario4")  # shares seed 4's run (conftest.scenario_chain) with tests/test_diagnose.py
+def test_diagnosis_view(tmp_path, scenario_chain):
     runner = CliRunner()
     run = lambda *a: runner.invoke(app, [str(x) for x in a])
-    d, diagnosed = scenario4_chain
-    assert diagnosed.exit_code == 0, diagnosed.output
+    d = scenario_chain(4).folder
     for name in ("r.mcap", "p.json", "aug.json"):
         (tmp_path / name).write_bytes((d / name).read_bytes())
     (tmp_path / "g.json").write_bytes((d / "gap.json").read_bytes())

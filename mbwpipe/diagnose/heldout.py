@@ -5,11 +5,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from .. import _threads
 from ..formats.recording import Recording
 from ..model import BoucWenParams, free_entries
 from .candidates import CANDIDATES, Design, Unit
@@ -114,7 +114,7 @@ def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], re
     full_J = None if full.result.jac is None else KeptJacobian.split(problems[DRIFT in chosen], everything,
                                                                       full.result.jac)
     full_key = (tuple(sorted(chosen)), _structure(full_layout))
-    with ThreadPoolExecutor(max_workers=min(os.cpu_count() or 1, len(units))) as pool:
+    with ThreadPoolExecutor(max_workers=_threads.workers(len(units))) as pool:
         errs = list(pool.map(lambda u: _fold(u, design, units, params, rec, problems, before_J, full_J, full_key,
                                              chosen, effect_axes, fold_evals), everything))
     before = np.sum([e[0] for e in errs], axis=0)
