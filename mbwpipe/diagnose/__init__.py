@@ -53,7 +53,7 @@ from ..formats.params import ParamsFile
 from ..formats.recording import Recording
 from ..model import BoucWenParams
 from .candidates import CANDIDATES, build
-from .heldout import SPLIT_FRACTION, augmented, heldout
+from .heldout import SPLIT_FRACTION, augmented, heldout, structure
 from .records import noise_floor, records
 from .refit import Layout, Problem, better_start, budgets, refit_model, without_effects
 from .selection import ADD_FLOOR, ADD_FRACTION, DRIFT, STRUCTURED, select
@@ -150,18 +150,15 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
     problems = {d: Problem(recs, units, sigma, d) for d in (False, True)}
     problem = problems[DRIFT in chosen]
     everything = list(range(len(units)))
-    layout = Layout(lin_params if chosen else params, lin_effects, problem.rate_hz)
-    r0 = problem.residual(*layout.unpack(layout.pack()[0]), everything)
-    start_cost = float(r0 @ r0)
-    linear = layout
-    layout = better_start(problem, everything, [linear, Layout(params, without_effects(linear.tables),
-                                                               problem.rate_hz)])
+    linear = Layout(lin_params if chosen else params, lin_effects, problem.rate_hz)
+    layout, (start_cost, _) = better_start(problem, everything, [
+        linear, Layout(params, without_effects(linear.tables), problem.rate_hz)])
     say("how far: the augmented model refitted by nonlinear least squares")
-    full_evals, fold_evals = budgets(r0.size, layout.size)
+    full_evals, fold_evals = budgets(problem.entries(everything), layout.size)
     full = refit_model(problem, layout, everything, max_nfev=full_evals if chosen else 1)
     say("how far: held-out gap before and after, both models refitted without each record")
-    held = heldout(design, units, recs, rec, params, chosen, axes_idx, full, layout, problems, split_note, sigma,
-                   fold_evals=fold_evals)
+    held = heldout(design, units, recs, rec, params, chosen, axes_idx, full, structure(layout), problems,
+                   split_note, sigma, fold_evals=fold_evals)
     aug_params = full.params if chosen else params
     effects = [*full.tables, *(e for e in lin_effects if e["type"] == "drift")]
     gap = Gap(

@@ -42,9 +42,9 @@ def _fold(u: int, design: Design, units: Sequence[Unit], params: BoucWenParams, 
         return e0, e0
     lin_params, tables = augmented(sub, sub_units, params, rec, pick, axes)
     problem = problems[DRIFT in pick]
-    layout = better_start(problem, train, [Layout(lin_params, tables, problem.rate_hz),
-                                           Layout(before.params, without_effects(tables), problem.rate_hz)])
-    if full_J is not None and (tuple(sorted(pick)), _structure(layout)) == full_key:
+    layout, _ = better_start(problem, train, [Layout(lin_params, tables, problem.rate_hz),
+                                              Layout(before.params, without_effects(tables), problem.rate_hz)])
+    if full_J is not None and (tuple(sorted(pick)), structure(layout)) == full_key:
         kept = full_J
     else:  # other effects or axes than on every unit: the Jacobian at the fold's own start, kept
         x0, _, _, steps = layout.pack()
@@ -54,13 +54,24 @@ def _fold(u: int, design: Design, units: Sequence[Unit], params: BoucWenParams, 
     return e0, problem.unit_errors(after.params, after.tables, u)
 
 
-def _structure(layout: Layout) -> tuple[Any, ...]:
+def structure(layout: Layout) -> tuple[Any, ...]:
+    """What makes two layouts' parameter vectors alike (the slots and the effect types), whatever their values.
+
+    Parameters
+    ----------
+    layout : Layout
+        The parameters.
+
+    Returns
+    -------
+    tuple
+    """
     return tuple((s.table, s.key, s.index) for s in layout.slots) + tuple(t["type"] for t in layout.tables)
 
 
 def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], rec: Recording,
             params: BoucWenParams, chosen: Sequence[str], effect_axes: dict[str, list[int]], full: Refit,
-            full_layout: Layout, problems: dict[bool, Problem], split_note: str | None, sigma: FloatArray, *,
+            full_structure: tuple[Any, ...], problems: dict[bool, Problem], split_note: str | None, sigma: FloatArray, *,
             fold_evals: int = FOLD_EVALS) -> dict[str, Any]:
     """The ``heldout`` section: each unit predicted by models refitted (and the effects chosen) without it.
 
@@ -88,8 +99,8 @@ def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], re
         Per chosen family, the outputs it acts on (used when an inner selection is impossible).
     full : Refit
         The augmented model refitted on every unit (its Jacobian is kept in the folds).
-    full_layout : Layout
-        Its layout.
+    full_structure : tuple
+        Its layout's :func:`structure` (a fold with the same effects and slots keeps its Jacobian).
     problems : dict of bool to Problem
         The residuals without and with the drift terms projected out.
     split_note : str or None
@@ -113,7 +124,7 @@ def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], re
         classical, x0, plain.residual(*classical.unpack(x0), everything), steps, everything))
     full_J = None if full.result.jac is None else KeptJacobian.split(problems[DRIFT in chosen], everything,
                                                                       full.result.jac)
-    full_key = (tuple(sorted(chosen)), _structure(full_layout))
+    full_key = (tuple(sorted(chosen)), full_structure)
     with ThreadPoolExecutor(max_workers=_threads.workers(len(units))) as pool:
         errs = list(pool.map(lambda u: _fold(u, design, units, params, rec, problems, before_J, full_J, full_key,
                                              chosen, effect_axes, fold_evals), everything))

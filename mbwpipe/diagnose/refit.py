@@ -225,7 +225,7 @@ def without_effects(tables: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]
     return out
 
 
-def better_start(problem: Problem, units: Sequence[int], layouts: Sequence[Layout]) -> Layout:
+def better_start(problem: Problem, units: Sequence[int], layouts: Sequence[Layout]) -> tuple[Layout, list[float]]:
     """Of the layouts (the same slots, other starts), the one whose start has the lowest cost on ``units``.
 
     The linear fit is a single Gauss-Newton step from the classical model: far from it (a large effect that
@@ -242,14 +242,16 @@ def better_start(problem: Problem, units: Sequence[int], layouts: Sequence[Layou
 
     Returns
     -------
-    Layout
+    (Layout, list of float)
+        The best start (the first of equals) and every start's cost (sum of squares; inf when not finite).
     """
     def cost(layout: Layout) -> float:
         r = problem.residual(*layout.unpack(layout.pack()[0]), units)
         c = float(r @ r)
         return c if np.isfinite(c) else np.inf
 
-    return min(layouts, key=cost)
+    costs = [cost(layout) for layout in layouts]
+    return layouts[int(np.argmin(costs))], costs
 
 
 @dataclass(frozen=True)
@@ -277,8 +279,8 @@ class Problem:
 
     def __init__(self, records: Sequence[Record], units: Sequence[Unit], sigma: FloatArray, drift: bool) -> None:
         self.records: list[_Record] = []
-        for r in records:
-            s = thin_slice(r)
+        slices = [thin_slice(r) for r in records]
+        for r, s in zip(records, slices):
             t = r.t[s]
             rate = (t.size - 1) / max(float(t[-1] - t[0]), 1e-12)
             self.records.append(_Record(t, np.ascontiguousarray(r.U[s]), np.ascontiguousarray(r.Y[s]), rate))
@@ -287,11 +289,15 @@ class Problem:
         self.rows: list[NDArray[np.int64]] = []
         self.bases: list[FloatArray] = []
         for q, mask in self.units:
-            idx = np.flatnonzero(mask[thin_slice(records[q])])
+            idx = np.flatnonzero(mask[slices[q]])
             idx = idx[:: max(1, int(np.ceil(idx.size / RESIDUAL_ROWS)))]
             self.rows.append(idx)
             Q, _ = np.linalg.qr(_nuisance(self.records[q].t[idx], drift))
             self.bases.append(Q)
+
+    def entries(self, units: Sequence[int]) -> int:
+        """Length of :meth:`residual` on ``units`` (scored rows times outputs)."""
+        return sum(self.rows[u].size for u in units) * self.sigma.size
 
     @property
     def rate_hz(self) -> float:
