@@ -1,5 +1,10 @@
 """How many threads a stage may use: ``MBWPIPE_THREADS`` (a positive integer), by default every core.
 
+numpy's BLAS runs on one thread inside the heavy stages (:func:`one_blas_thread`): their matrices are
+small to medium and their own threads do the parallel work; BLAS threads beside them only contend
+(the realistic rig's diagnosis on 2 cores: 69 s with both, 52 s with BLAS on one thread), and one BLAS
+thread makes the results independent of the machine's core count.
+
 The thread pools of mbwpipe (Jacobian columns, simulations of several experiments, held-out folds) take
 at most this many workers.  Where several processes share the cores (``make test`` on every core, the
 blind campaign's processes), one thread per process wastes nothing on contention: set it to 1 there,
@@ -9,14 +14,19 @@ numpy's BLAS (its threads add in another order: differences at the rounding leve
 
 from __future__ import annotations
 
+import functools
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import Any, TypeVar
+
+from threadpoolctl import threadpool_limits
 
 from .errors import InputError
 
 ENV = "MBWPIPE_THREADS"
 BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")  # read by numpy's BLAS when it loads
+F = TypeVar("F", bound=Callable[..., Any])
 
 
 def workers(tasks: int) -> int:
@@ -72,3 +82,24 @@ def shared_by(processes: int) -> Iterator[None]:
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
+
+
+def one_blas_thread(func: F) -> F:
+    """Decorate a stage: numpy's BLAS on one thread while it runs (restored after, threadpoolctl).
+
+    Parameters
+    ----------
+    func : callable
+        The stage.
+
+    Returns
+    -------
+    callable
+        The same stage, with the same signature.
+    """
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        with threadpool_limits(limits=1, user_api="blas"):
+            return func(*args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]

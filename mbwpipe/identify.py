@@ -1106,6 +1106,7 @@ def fit_quality(params: BoucWenParams, rec: Recording, *, offsets: bool = True,
 # --------------------------------------------------------------------------
 
 
+@_threads.one_blas_thread
 def identify(rec: Recording, options: IdentifyOptions | None = None, *,
              progress: Callable[[str], None] | None = None) -> IdentifyResult:
     """Identify the multivariable Bouc-Wen model of ``rec`` (paper Sec. IV).

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
 import pytest
 
 from mbwpipe import _threads
@@ -38,3 +39,53 @@ def test_shared_by_sets_only_what_is_unset_and_restores(monkeypatch):
         assert os.environ["MBWPIPE_THREADS"] == "1"
         raise RuntimeError
     assert "MBWPIPE_THREADS" not in os.environ  # restored on an error too
+
+
+def test_one_blas_thread_inside_a_stage_restored_after():
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    def blas_threads():
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+    @_threads.one_blas_thread
+    def stage(x, *, y=1):
+        """A stage."""
+        return blas_threads(), x + y
+
+    with threadpool_limits(limits=2, user_api="blas"):
+        outside = blas_threads()
+        inside, value = stage(1, y=2)
+        assert blas_threads() == outside
+    assert inside and set(inside) == {1} and value == 3
+    assert stage.__doc__ == "A stage." and stage.__wrapped__ is not None
+
+
+class _Seen(Exception):
+    pass
+
+
+@pytest.mark.parametrize("module, name, stage", [("mbwpipe.identify", "_prepare", "identify"),
+                                                  ("mbwpipe.diagnose", "records", "diagnose")])
+def test_the_heavy_stages_run_blas_on_one_thread(monkeypatch, module, name, stage):
+    import importlib
+
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from mbwpipe import BoucWenParams
+    from mbwpipe.scenario import draw, record
+
+    mod = importlib.import_module(module)
+    seen = []
+
+    def spy(*a, **k):  # the stage's first step: note BLAS's threads, stop there
+        seen.extend(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
+        raise _Seen
+
+    monkeypatch.setattr(mod, name, spy)
+    rec = record(draw(1))
+    args = (rec,) if stage == "identify" else (rec, BoucWenParams(D=np.eye(3), A=np.zeros((3, 3)), B=np.zeros((3, 3)),
+                                                                   Gamma=np.zeros((3, 3)), inputs=rec.inputs,
+                                                                   outputs=rec.outputs))
+    with threadpool_limits(limits=2, user_api="blas"), pytest.raises(_Seen):
+        getattr(mod, stage)(*args)
+    assert seen and set(seen) == {1}

@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__
+from .. import __version__, _threads
 from ..errors import InputError
 from ..formats.gap import Gap
 from ..formats.params import ParamsFile
@@ -87,6 +87,7 @@ class Diagnosis:
     effects: tuple[dict[str, Any], ...] = field(default_factory=tuple)
 
 
+@_threads.one_blas_thread
 def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str], None] | None = None) -> Diagnosis:
     """Diagnose the gap between ``rec`` and the classical model ``params`` (see the module docstring).
 

@@ -296,7 +296,17 @@ class Problem:
             self.bases.append(Q)
 
     def entries(self, units: Sequence[int]) -> int:
-        """Length of :meth:`residual` on ``units`` (scored rows times outputs)."""
+        """Length of :meth:`residual` on ``units`` (scored rows times outputs).
+
+        Parameters
+        ----------
+        units : sequence of int
+            The scored units.
+
+        Returns
+        -------
+        int
+        """
         return sum(self.rows[u].size for u in units) * self.sigma.size
 
     @property
