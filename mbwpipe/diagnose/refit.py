@@ -328,7 +328,8 @@ class Problem:
         Q = self.bases[u]
         return (res - Q @ (Q.T @ res)).ravel()
 
-    def simulate(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], q: int) -> FloatArray:
+    def simulate(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], q: int, *,
+                 core: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
         """Output of the augmented model on record ``q``'s simulated samples.
 
         Parameters
@@ -339,13 +340,20 @@ class Problem:
             The predictive effects.
         q : int
             The record.
+        core : (ndarray, ndarray), optional
+            The voltages at the core and its output on this record, when only effects on the displacements
+            changed since they were computed (the core is then not run again).
 
         Returns
         -------
         ndarray, shape (N, n)
             Displacements, µm.
         """
-        fx, Uc, Yc = self._core(params, tables, q)
+        if core is None:
+            fx, Uc, Yc = self._core(params, tables, q)
+        else:
+            fx = build_augmented(params, tables, sample_rate_hz=self.records[q].rate_hz)
+            Uc, Yc = core
         return apply_outputs(fx, self.records[q].t, Uc, Yc, _RNG)
 
     def residual(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], units: Sequence[int]
@@ -429,14 +437,7 @@ class Problem:
             xc[c] += signed[c]
             p, tabs = layout.unpack(xc)
             reruns_core = c < layout.n_theta or layout.slots[c - layout.n_theta].core
-            sims: dict[int, FloatArray] = {}
-            for q in records:
-                if reruns_core:
-                    sims[q] = self.simulate(p, tabs, q)
-                else:
-                    _fx, Uc, Yc = cached[q]
-                    fx = build_augmented(p, tabs, sample_rate_hz=self.records[q].rate_hz)
-                    sims[q] = apply_outputs(fx, self.records[q].t, Uc, Yc, _RNG)
+            sims = {q: self.simulate(p, tabs, q, core=None if reruns_core else cached[q][1:]) for q in records}
             return (np.concatenate([self._scored(sims[self.units[u][0]], u) for u in units]) - f0) / signed[c]
 
         J = np.empty((f0.size, x.size), order="F")
