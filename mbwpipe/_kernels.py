@@ -61,7 +61,7 @@ import tempfile
 import threading
 from pathlib import Path
 from types import ModuleType
-from typing import Any
+from typing import Any, Sequence
 
 from numba import njit, types
 
@@ -877,6 +877,46 @@ def _kernel(kind: str, n: int, k: int) -> ModuleType:
             mod = _load(kind, n, k)
             _modules_by_kind[key] = mod
     return mod
+
+
+def _compile(task: tuple[str, int, int]) -> None:
+    kind, n, k = task
+    getattr(_kernel(kind, n, k), kind)
+
+
+def warm(tasks: Sequence[tuple[str, int, int]], processes: int) -> None:
+    """Compile kernels into the disk cache beforehand, ``processes`` at a time.
+
+    The first use of a shape compiles its kernel (up to 25 s for a 3x3 compensator); processes that start
+    together and need the same shapes (test workers, parallel pipelines) would each compile it.  Compiled
+    here once, each of them then loads it from the cache.  The largest shapes are taken first.
+
+    Parameters
+    ----------
+    tasks : sequence of (str, int, int)
+        ``("path" | "comp", n, k)``: the kernel and its numbers of outputs and inputs.
+    processes : int
+        Compiling processes (spawned); 1 compiles in this process.
+
+    Raises
+    ------
+    ValueError
+        An unknown kernel or a shape outside 1 to ``MAX_DIM``.
+    """
+    for kind, n, k in tasks:
+        if kind not in _SOURCES or not (1 <= n <= MAX_DIM and 1 <= k <= MAX_DIM):
+            raise ValueError(f"no kernel {kind!r} of shape {n}x{k} (kinds {sorted(_SOURCES)}, 1..{MAX_DIM})")
+    # longest first (a compensator costs about 1.3 paths of its shape): the processes finish together
+    order = sorted(set(tasks), key=lambda t: (-t[1] * t[2] * (1.3 if t[0] == "comp" else 1.0), t))
+    if processes <= 1:
+        for task in order:
+            _compile(task)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn")) as pool:
+        list(pool.map(_compile, order))
 
 
 def path_kernel(n: int, k: int):

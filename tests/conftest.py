@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -14,6 +15,26 @@ from mbwpipe.formats.rig import load_rig, parse_rig
 from mbwpipe.identify import identify
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# the compiled kernels the suite uses: ("path" | "comp", outputs, inputs).  A shape missing here is compiled by the
+# first test that needs it, in every worker that needs it before the first has cached it.
+KERNELS = [("path", n, k) for n, k in [(1, 1), (1, 3), (1, 4), (2, 1), (2, 2), (2, 3), (3, 1), (3, 2), (3, 3), (4, 2)]]
+KERNELS += [("comp", n, k) for n, k in [(2, 2), (2, 3), (3, 2), (3, 3)]]
+
+
+def pytest_configure(config):
+    """With pytest-xdist, compile the kernels once, on every core, before the workers start (each worker would
+    otherwise compile the shapes it meets first: on a fresh clone the two workers compiled 3x3 twice)."""
+    if hasattr(config, "workerinput"):
+        return
+    workers = getattr(config.option, "numprocesses", None)
+    if workers in ("auto", "logical"):
+        workers = os.cpu_count() or 1
+    if not workers:
+        return
+    from mbwpipe._kernels import warm
+
+    warm(KERNELS, processes=int(workers))
 
 
 def rig_text(D, A, B, G, *, inputs, outputs, noise=0.0, name="test-rig", seed=7, limit=250.0) -> str:
