@@ -205,11 +205,11 @@ def test_compensate_bad_inputs(chain, tmp_path):
 def test_singular_D_on_the_command_line(tmp_path):
     from mbwpipe import BoucWenParams, save_params
 
-    D = [[0.1, 0.2], [0.05, 0.1]]
-    save_params(tmp_path / "p.json", BoucWenParams(D=D, A=D, B=[[0.0, 0], [0, 0.0]], Gamma=[[0.0, 0], [0, 0.0]],
-                                                   inputs=("a", "b"), outputs=("a", "b")))
+    D = [[0.1, 0.2, 0.0], [0.05, 0.1, 0.0], [0.0, 0.0, 0.1]]  # rows a and b proportional
+    save_params(tmp_path / "p.json", BoucWenParams(D=D, A=D, B=np.zeros((3, 3)), Gamma=np.zeros((3, 3)),
+                                                   inputs=("a", "b", "c"), outputs=("a", "b", "c")))
     ref = tmp_path / "r.csv"
-    pd.DataFrame({"t": [0.0, 1.0], "y_a": [0.0, 1.0], "y_b": [0.0, 0.5]}).to_csv(ref, index=False)
+    pd.DataFrame({"t": [0.0, 1.0], "y_a": [0.0, 1.0], "y_b": [0.0, 0.5], "y_c": [0.0, 0.2]}).to_csv(ref, index=False)
     res = run("compensate", tmp_path / "p.json", "-r", ref, "--export", tmp_path / "c.csv")
     assert_clean_error(res, "singular", "--pinv")
     res = run("compensate", tmp_path / "p.json", "-r", ref, "--export", tmp_path / "c.csv", "--pinv")
@@ -297,12 +297,12 @@ def test_augmented_compensation_when_diagnose_found_nothing(tmp_path, ideal_rig)
 
 
 def test_identify_summary_pairs_direct_transfers_by_index(tmp_path):
-    # inputs a, b and outputs p, q: the direct transfers are p<-a and q<-b, whatever the names
+    # inputs a, b, c and outputs p, q: the direct transfers are p<-a and q<-b, whatever the names
     from mbwpipe.characterize import characterize
 
     from .conftest import rect_rig
 
-    write_recording(tmp_path / "r.mcap", characterize(rect_rig(2, 2, seed=3)))
+    write_recording(tmp_path / "r.mcap", characterize(rect_rig(2, 3, seed=3)))
     res = run("identify", tmp_path / "r.mcap", "-o", tmp_path / "p.json")
     assert res.exit_code == 0, res.output
     assert "direct transfers RMS" in res.stdout

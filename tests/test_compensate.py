@@ -69,12 +69,12 @@ def test_amplifier_limits_are_never_exceeded(ideal_rig):
 
 
 def test_singular_D():
-    D = [[0.1, 0.2], [0.05, 0.1]]
-    p = BoucWenParams(D=D, A=np.multiply(D, 0.3), B=[[0.005, 0], [0, 0.005]], Gamma=np.zeros((2, 2)))
+    D = [[0.1, 0.2, 0.0], [0.05, 0.1, 0.0], [0.0, 0.0, 0.1]]  # rows 1 and 2 proportional
+    p = BoucWenParams(D=D, A=np.multiply(D, 0.3), B=np.eye(3) * 0.005, Gamma=np.zeros((3, 3)))
     with pytest.raises(InputError, match="singular.*pseudo-inverse"):
         inverse_gain(p.D)
     t = np.arange(100) / 1e4
-    R = np.column_stack([np.linspace(0, 2, 100), np.linspace(0, 1, 100)])
+    R = np.column_stack([np.linspace(0, 2, 100), np.linspace(0, 1, 100), np.linspace(0, 1, 100)])
     cmd = feedforward(p, t, R, CompensateOptions(pinv=True))
     assert np.all(np.isfinite(cmd.U))
 

@@ -291,9 +291,9 @@ def test_a_step_too_large_to_integrate_is_a_clear_error():
     p = siso()
     with pytest.raises(InputError, match="too large"):
         simulate(p, np.array([[0.0], [1e12]]))
-    P = BoucWenParams(D=np.eye(2) * 0.1, A=np.eye(2) * 0.05, B=np.eye(2) * 0.007, Gamma=np.eye(2) * 0.001)
+    P = BoucWenParams(D=np.eye(3) * 0.1, A=np.eye(3) * 0.05, B=np.eye(3) * 0.007, Gamma=np.eye(3) * 0.001)
     with pytest.raises(InputError, match="too large"):
-        simulate(P, np.array([[0.0, 0.0], [1e12, 3e11]]))
+        simulate(P, np.array([[0.0, 0.0, 0.0], [1e12, 3e11, 0.0]]))
     assert np.isfinite(simulate(p, np.array([[0.0], [1e6]]))).all()  # a megavolt is still integrated
 
 

@@ -45,7 +45,7 @@ def test_triangle_amplitudes_paper_values_or_stroke_ratio():
 
 
 def test_triangles_one_axis_at_a_time():
-    p = linear_model([[0.15, 0.01], [0.0, 0.14]], outputs=("a", "b"))
+    p = linear_model([[0.15, 0.01, 0.0], [0.0, 0.14, 0.0]], outputs=("a", "b"))  # 2 outputs, 3 inputs
     refs = triangles(p, rate_hz=RATE_HZ, amplitudes_um=[5.0, 2.0])
     assert [r.name for r in refs] == ["tri_a", "tri_b"]
     for i, (r, amp) in enumerate(zip(refs, (5.0, 2.0))):
@@ -73,7 +73,7 @@ def test_lissajous_on_the_first_two_outputs():
 
 
 def test_builtin_sets():
-    p = linear_model(np.eye(2) * 0.15)
+    p = linear_model(np.eye(2, 3) * 0.15)  # 2 outputs, 3 inputs
     assert [r.name for r in builtin("triangles", p, rate_hz=RATE_HZ)] == ["tri_y1", "tri_y2"]
     assert [r.name for r in builtin("lissajous", p, rate_hz=RATE_HZ)] == ["lissajous"]
     assert [r.name for r in builtin("paper", p, rate_hz=RATE_HZ)] == ["tri_y1", "tri_y2", "lissajous"]

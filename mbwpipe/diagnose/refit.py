@@ -288,12 +288,18 @@ class Problem:
         self.sigma = np.asarray(sigma, dtype=np.float64)
         self.rows: list[NDArray[np.int64]] = []
         self.bases: list[FloatArray] = []
+        # per unit, its measured rows and the noise floors at their full shape (a division broadcast over a
+        # short last axis runs row by row: the scoring was a fifth of a diagnosis)
+        self._measured: list[FloatArray] = []
+        self._floors: list[FloatArray] = []
         for q, mask in self.units:
             idx = np.flatnonzero(mask[slices[q]])
             idx = idx[:: max(1, int(np.ceil(idx.size / RESIDUAL_ROWS)))]
             self.rows.append(idx)
             Q, _ = np.linalg.qr(_nuisance(self.records[q].t[idx], drift))
             self.bases.append(Q)
+            self._measured.append(self.records[q].Y.take(idx, axis=0))
+            self._floors.append(np.ascontiguousarray(np.broadcast_to(self.sigma, (idx.size, self.sigma.size))))
 
     def entries(self, units: Sequence[int]) -> int:
         """Length of :meth:`residual` on ``units`` (scored rows times outputs).
@@ -322,11 +328,17 @@ class Problem:
         return fx, Uc, simulate(params, Uc)
 
     def _scored(self, Y: FloatArray, u: int) -> FloatArray:
-        q = self.units[u][0]
-        idx = self.rows[u]
-        res = (self.records[q].Y[idx] - Y[idx]) / self.sigma
+        """Unit ``u``'s residual (measured minus ``Y``, in noise floors) with its nuisance projected out."""
+        res = np.subtract(self._measured[u], Y.take(self.rows[u], axis=0))
+        np.divide(res, self._floors[u], out=res)
         Q = self.bases[u]
-        return (res - Q @ (Q.T @ res)).ravel()
+        c = Q.T @ res
+        if Q.shape[1] == 1:  # the offset alone: an outer product, one column at a time (as exact as a product)
+            for i in range(res.shape[1]):
+                res[:, i] -= Q[:, 0] * c[0, i]
+        else:
+            res -= Q @ c
+        return res.ravel()
 
     def simulate(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], q: int, *,
                  core: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
