@@ -192,13 +192,15 @@ def test_blind_on_the_command_line_is_byte_reproducible_and_reads_back(tmp_path)
     from mbwpipe.blind import blind
     from mbwpipe.formats.blind import read_blind, write_blind
 
-    res = CliRunner().invoke(app, ["blind", "--trials", "1", "--start", "4", "--jobs", "1", "-o",
+    # trial 14 of the compound campaign: nothing withheld (the cheapest trial; refits are reproducible by
+    # test_refit's own check)
+    res = CliRunner().invoke(app, ["blind", "--trials", "1", "--start", "14", "--jobs", "1", "-o",
                                    str(tmp_path / "b.json"), "--report", str(tmp_path / "b.md"), "-q"])
     assert res.exit_code == 0, res.output
     assert json.loads((tmp_path / "b.json").read_text())["score"]["trials"] == 1
     assert "Confusion matrix" in (tmp_path / "b.md").read_text()
     # the same trial run again, in this process: the same bytes
-    again = blind(1, start=4, jobs=1)
+    again = blind(1, start=14, jobs=1)
     write_blind(tmp_path / "again.json", again)
     assert (tmp_path / "again.json").read_bytes() == (tmp_path / "b.json").read_bytes()
     assert read_blind(tmp_path / "b.json") == again

@@ -78,6 +78,17 @@ def test_refit_reaches_the_noise_and_recovers_the_effects(problem):
     np.testing.assert_allclose(fit.params.A, TRUE.A, rtol=0.05)
 
 
+def test_refit_is_bit_reproducible_whatever_the_threads(problem, monkeypatch):
+    units = list(range(len(problem.units)))
+    fits = []
+    for threads in ("1", "3", "3"):
+        monkeypatch.setenv("MBWPIPE_THREADS", threads)
+        fits.append(refit_model(problem, _start(), units, max_nfev=6))
+    for fit in fits[1:]:
+        assert fit.x.tobytes() == fits[0].x.tobytes() and fit.result.fun.tobytes() == fits[0].result.fun.tobytes()
+    assert fits[0].result.nfev > 1 and not np.array_equal(fits[0].x, _start().pack()[0])  # it moved
+
+
 def test_kept_jacobian_refit_never_raises_the_cost_and_keeps_its_budget(problem):
     units = list(range(len(problem.units)))
     truth = Layout(TRUE, EFFECTS, RATE_HZ)
