@@ -22,6 +22,12 @@ KERNELS = [("path", n, k) for n, k in [(1, 1), (1, 3), (1, 4), (2, 1), (2, 3), (
 KERNELS += [("comp", n, k) for n, k in [(2, 3), (3, 2), (3, 3)]]
 
 
+def pytest_collection_modifyitems(config, items):
+    """The slow end-to-end tests first (their order kept): pytest-xdist hands out tests in this order, and a
+    long test that starts last leaves the other workers idle at the end."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 def pytest_configure(config):
     """With pytest-xdist, compile the kernels once, on every core, before the workers start (each worker would
     otherwise compile the shapes it meets first: on a fresh clone the two workers compiled 3x3 twice)."""

@@ -252,6 +252,7 @@ def test_augmented_compensator_needs_effects(ideal_rig):
         feedforward(ideal_rig.params, np.arange(10.0), np.zeros((10, 3)), CompensateOptions(compensator="augmented"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n,k", [(3, 2), (2, 3)])
 def test_rectangular_systems(n, k):
     from .conftest import rect_rig

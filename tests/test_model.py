@@ -98,8 +98,10 @@ def test_rate_independence_property(vertices, slow, fast, moving):
     every step has one input moving and the kernel's single-input closed form runs), or both (the
     multi-input affine block).
     """
-    p = BoucWenParams(D=[[0.16, 0.01], [-0.02, 0.18]], A=[[0.06, 0.004], [-0.01, 0.07]],
-                      B=[[0.007, 0.0003], [-0.0002, 0.005]], Gamma=[[0.0015, -0.0001], [0.0001, -0.0004]])
+    # 3 outputs, 2 inputs (the third state, driven but not fed back, rides along)
+    p = BoucWenParams(D=[[0.16, 0.01], [-0.02, 0.18], [0.01, -0.015]], A=[[0.06, 0.004], [-0.01, 0.07], [0.003, 0.002]],
+                      B=[[0.007, 0.0003], [-0.0002, 0.005], [0.0004, -0.0003]],
+                      Gamma=[[0.0015, -0.0001], [0.0001, -0.0004], [0.0002, 0.0001]])
     v = np.array([0.0, *vertices])
     weights = np.array(MOVING[moving])
 

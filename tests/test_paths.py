@@ -78,8 +78,10 @@ def test_decimate_path_without_step_keeps_everything():
 def test_decimating_a_piecewise_linear_path_does_not_change_the_model_output():
     # triangles have their vertices at the turning points, which are kept: the decimated polyline is the same
     # path, so the rate-independent model gives the same output at the kept samples
-    p = BoucWenParams(D=[[0.16, 0.01], [-0.02, 0.18]], A=[[0.06, 0.004], [-0.01, 0.07]],
-                      B=[[0.007, 0.0003], [-0.0002, 0.005]], Gamma=[[0.0015, -0.0001], [0.0001, -0.0004]])
+    # 3 outputs, 2 inputs (the third state, driven but not fed back, rides along)
+    p = BoucWenParams(D=[[0.16, 0.01], [-0.02, 0.18], [0.01, -0.015]], A=[[0.06, 0.004], [-0.01, 0.07], [0.003, 0.002]],
+                      B=[[0.007, 0.0003], [-0.0002, 0.005], [0.0004, -0.0003]],
+                      Gamma=[[0.0015, -0.0001], [0.0001, -0.0004], [0.0002, 0.0001]])
     t = np.arange(10001) / 1e3
     U = np.column_stack([triangle(t, amplitude=200.0, frequency_hz=0.4), triangle(t, amplitude=120.0,
                                                                                   frequency_hz=0.5)])
