@@ -45,6 +45,49 @@ def first_order(x: FloatArray, t: FloatArray, tau: float) -> FloatArray:
 
 
 @njit(cache=True, nogil=True)
+def add_first_order_bank(x: FloatArray, t: FloatArray, taus: FloatArray, weights: FloatArray,
+                         out: FloatArray) -> None:
+    """Add ``sum_l weights[l] * first_order(x, t, taus[l])`` to ``out``, term by term in the order of the bank.
+
+    The same numbers as adding each :func:`first_order` output in turn (the same operations, in the same order),
+    in one pass over the samples: the bank's recursions run side by side.
+
+    Parameters
+    ----------
+    x : ndarray, shape (N,)
+        Input samples (any unit).
+    t : ndarray, shape (N,)
+        Sample times, s (increasing).
+    taus : ndarray, shape (L,)
+        Time constants, s (``<= 0``: that element passes ``x``).
+    weights : ndarray, shape (L,)
+        The weight of each element.
+    out : ndarray, shape (N,)
+        Added to in place (may be a strided view), in the unit of ``x``.
+    """
+    L = taus.shape[0]
+    acc = np.zeros(L)
+    a = np.empty(L)
+    for ell in range(L):
+        a[ell] = 1.0 if taus[ell] > 0 else 0.0
+    prev_t = t[0]
+    last_dt = 0.0
+    for q in range(x.shape[0]):
+        dt = t[q] - prev_t
+        if abs(dt - last_dt) > DT_RTOL * last_dt:
+            for ell in range(L):
+                a[ell] = np.exp(-dt / taus[ell]) if taus[ell] > 0 else 0.0
+            last_dt = dt
+        o = out[q]
+        xq = x[q]
+        for ell in range(L):
+            acc[ell] = a[ell] * acc[ell] + (1.0 - a[ell]) * xq
+            o = o + weights[ell] * acc[ell]
+        out[q] = o
+        prev_t = t[q]
+
+
+@njit(cache=True, nogil=True)
 def second_order(x: FloatArray, dt: float, f0_hz: float, zeta: float) -> FloatArray:
     """A unit-DC-gain mode ``y'' + 2 zeta w y' + w^2 y = w^2 x`` (w = 2 pi f0), exact for x held per sample.
 

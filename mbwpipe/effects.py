@@ -210,11 +210,11 @@ class Creep(_OnOutput):
         """
         out = Y.copy()
         drive = U @ self.D.T if self.driver == "input" else Y
+        taus = np.asarray(self.time_constants_s, dtype=np.float64)
         for a, i in enumerate(self.axes):
             v = np.ascontiguousarray(drive[:, i])
-            for ell, tau in enumerate(self.time_constants_s):
-                w = self.gain_per_decade[a] if self.weights is None else self.weights[a, ell]
-                out[:, i] += w * _filters.first_order(v, t, tau)
+            w = np.full(taus.size, self.gain_per_decade[a]) if self.weights is None else self.weights[a]
+            _filters.add_first_order_bank(v, t, taus, np.ascontiguousarray(w, dtype=np.float64), out[:, i])
         return out
 
 

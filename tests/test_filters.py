@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mbwpipe._filters import first_order, play, second_order
+from mbwpipe._filters import add_first_order_bank, first_order, play, second_order
 
 
 def step_response_second_order(t, f0_hz, zeta):
@@ -48,6 +48,21 @@ def test_first_order_with_zero_time_constant_passes_the_input_through():
     t = np.arange(50) * 1e-3
     x = np.random.default_rng(2).normal(size=50)
     np.testing.assert_array_equal(first_order(x, t, 0.0), x)
+
+
+def test_a_bank_adds_the_same_numbers_as_its_filters_one_by_one():
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.choice([1e-3, 1e-3, 2e-3], size=3000))  # a grid with jumps (the decay factor recomputed)
+    x = np.cumsum(rng.normal(size=t.size))
+    taus = np.array([0.01, 0.1, 1.0, 0.0, 10.0])  # 0: that element passes x
+    w = rng.uniform(0.0, 0.05, taus.size)
+    Y = rng.normal(size=(t.size, 2))
+    want = Y.copy()
+    for tau, wl in zip(taus, w):
+        want[:, 1] += wl * first_order(x, t, tau)
+    got = Y.copy()
+    add_first_order_bank(x, t, taus, w, got[:, 1])  # a strided column, added to in place
+    assert got.tobytes() == want.tobytes()
 
 
 @pytest.mark.parametrize("f0_hz,zeta", [(1000.0, 0.02), (50.0, 0.5), (300.0, 0.9)])
