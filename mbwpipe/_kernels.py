@@ -61,7 +61,8 @@ import tempfile
 import threading
 from pathlib import Path
 from types import ModuleType
-from typing import Any, Sequence
+from typing import Any
+from collections.abc import Sequence
 
 from numba import njit, types
 
