@@ -46,3 +46,20 @@ def test_golden_kernel_is_valid_python_with_the_documented_entry_points():
     names = set(code.co_names)
     assert {"path", "steps_single", "steps_multi"} <= names  # k = 2: both run loops and the driver
     assert "steps_multi" not in compile(kernel_source(2, 1), "<2x1>", "exec").co_names  # one input: no multi loop
+
+
+def test_warm_compiles_into_the_disk_cache_and_refuses_unknown_kernels(tmp_path, monkeypatch):
+    from mbwpipe import _kernels
+
+    monkeypatch.setenv("MBWPIPE_CACHE_DIR", str(tmp_path))
+    with pytest.raises(ValueError, match="no kernel 'pathh' of shape 1x1"):
+        _kernels.warm([("pathh", 1, 1)], processes=1)
+    with pytest.raises(ValueError, match="of shape 13x1"):
+        _kernels.warm([("path", 13, 1)], processes=1)
+    assert not list(tmp_path.iterdir())  # refused before anything was written
+    # two processes (spawned: they read the cache folder from the environment) write the kernel modules and
+    # numba's cache beside them
+    _kernels.warm([("path", 1, 1), ("path", 3, 1)], processes=2)
+    folder = tmp_path / f"kernels-v{KERNEL_VERSION}"
+    assert sorted(p.name.split("_")[2] for p in folder.glob("bw_path_*.py")) == ["1x1", "3x1"]
+    assert list((folder / "__pycache__").glob("bw_path_3x1_*.nbi"))
