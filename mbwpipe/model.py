@@ -350,3 +350,37 @@ def simulate(
     """
     Ua = _as_inputs(params, U)
     return _run(params, Ua, _initial_state(params, h0), np.empty((1, params.n_outputs)), out)
+
+
+def integration_steps(params: BoucWenParams, U: ArrayLike) -> int:
+    """The number of integration steps the kernel takes on ``U``: one per sample, more where a step is cut.
+
+    A step whose bound ``eps = max_i sum_j (|B_ij| + |Gamma_ij|) |dU_j|`` (j over the fed-back states)
+    exceeds ``EPS_SUBSTEP`` is cut into ``ceil(eps / EPS_SUBSTEP)`` equal sub-steps (``mbwpipe._kernels``);
+    the cost of a simulation grows with this count.  A model whose hysteresis saturates within a volt
+    (``B`` of tenths per volt: a fit that takes a phase lag for a loop) on fast samples needs hundreds of
+    sub-steps per sample.
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The model.
+    U : array_like, shape (N, k)
+        Input voltages, V.
+
+    Returns
+    -------
+    int
+        Steps, at least ``N - 1``; a non-finite or huge step counts ``MAX_SUBSTEPS``.
+    """
+    Ua = np.asarray(U, dtype=np.float64)
+    Ua = Ua.reshape(Ua.shape[0], -1)
+    m = min(params.n_outputs, params.n_inputs)
+    if Ua.shape[0] < 2:
+        return 0
+    L = np.abs(params.B[:, :m]) + np.abs(params.Gamma[:, :m])
+    eps = np.max(np.abs(np.diff(Ua[:, :m], axis=0)) @ L.T, axis=1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        cuts = np.where(np.isfinite(eps), np.ceil(np.minimum(eps, EPS_SUBSTEP * MAX_SUBSTEPS) / EPS_SUBSTEP),
+                        MAX_SUBSTEPS)
+    return int(np.sum(np.maximum(cuts, 1.0)))

@@ -18,7 +18,7 @@ from mbwpipe.diagnose import VERDICTS, diagnose
 from mbwpipe.diagnose.candidates import FORMS
 from mbwpipe.errors import InputError
 from mbwpipe.formats.gap import gap_document
-from mbwpipe.formats.recording import Recording
+from mbwpipe.formats.recording import Experiment, Recording
 from mbwpipe.formats.rig import load_rig, parse_rig
 from mbwpipe.identify import identify
 from mbwpipe.ingest import ingest
@@ -113,6 +113,26 @@ def test_single_measured_sine(tmp_path):
     assert "last 30 %" in h["split"] and len(h["records"]) == 2
     assert d.gap.verdict["effect"] == "none"  # model = data up to noise
     assert h["rms_before_um"]["x"] == pytest.approx(0.01, rel=0.3)
+
+
+@pytest.mark.slow
+def test_dynamics_dominated_record_is_named_dynamics():
+    # a 1x1 device that is a second-order mode (200 Hz, zeta 0.05) and nothing else, on a 5-600 Hz chirp: the
+    # classical fit takes the phase lag for a loop that saturates within a volt (B of tenths per volt: hundreds
+    # of sub-steps per sample), and the refit's steps into even wilder hysteresis are refused, not waited for
+    from scipy import signal
+
+    t = np.arange(20_000) / 1e4
+    u = 100 * signal.chirp(t, 5, t[-1], 600)
+    w0 = 2 * np.pi * 200.0
+    _, y, _ = signal.lsim(signal.TransferFunction([0.1 * w0**2], [1, 2 * 0.05 * w0, w0**2]), u, t)
+    y = y + np.random.default_rng(1).normal(0, 0.01, y.size)
+    rec = Recording(("x",), ("x",), (Experiment("chirp", t, u[:, None], y[:, None]),), source="lab")
+    fit = identify(rec)
+    assert fit.fit["transfers"]["x<-x"]["explained"] < 0.5  # the classical model does not explain it
+    d = diagnose(rec, fit.params)
+    assert "dynamics" in d.gap.verdict["effects"]
+    assert d.gap.augmented["refit"]["chi2"] < 0.1 * d.gap.augmented["refit"]["chi2_linear_start"]
 
 
 def test_mismatched_params():

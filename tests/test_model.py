@@ -310,3 +310,17 @@ def test_model_size_is_checked_where_parameters_are_made():
     big = np.eye(13)
     with pytest.raises(InputError, match="1 to 12"):
         BoucWenParams(D=big, A=big, B=big, Gamma=big)
+
+
+def test_integration_steps_count_the_cut_steps():
+    from mbwpipe._kernels import EPS_SUBSTEP
+    from mbwpipe.model import integration_steps
+
+    p = siso(B=0.007, G=0.0016)  # |B| + |Gamma| = 0.0086 per V
+    U = np.linspace(0.0, 10.0, 101)[:, None]  # 0.1 V per sample: eps 8.6e-4, no cut
+    assert integration_steps(p, U) == 100
+    jump = np.vstack([U, [[110.0]]])  # one step of 100 V: eps 0.86, cut into ceil(0.86 / EPS_SUBSTEP) sub-steps
+    assert integration_steps(p, jump) == 100 + int(np.ceil(0.0086 * 100.0 / EPS_SUBSTEP))
+    # over-actuated: the padded columns of B and Gamma (j >= n) feed nothing back and cut nothing
+    wide = BoucWenParams(D=[[0.1, 0.1]], A=[[0.04, 0.04]], B=[[0.007, 50.0]], Gamma=[[0.0016, 50.0]])
+    assert integration_steps(wide, np.column_stack([U[:, 0], 10 * U[:, 0]])) == 100

@@ -89,6 +89,22 @@ def test_refit_is_bit_reproducible_whatever_the_threads(problem, monkeypatch):
     assert fits[0].result.nfev > 1 and not np.array_equal(fits[0].x, _start().pack()[0])  # it moved
 
 
+def test_a_model_over_the_integration_cap_is_not_simulated():
+    from mbwpipe.model import integration_steps
+
+    recs = _records()
+    problem = Problem(recs, [(q, r.keep) for q, r in enumerate(recs)], np.array([NOISE_UM]), drift=False, core=TRUE)
+    assert problem.work == pytest.approx(1.0, abs=0.01)  # the classical model cuts (almost) no step
+    wild = BoucWenParams(D=TRUE.D, A=TRUE.A, B=TRUE.B * 200, Gamma=TRUE.Gamma, inputs=TRUE.inputs,
+                         outputs=TRUE.outputs)  # hysteresis saturating within a volt
+    fast = 2  # 5 V per sample: 140 sub-steps per sample, over STEPS_PER_SAMPLE_CAP; the slow sine stays under
+    assert integration_steps(wild, problem.records[fast].U) > 20 * problem.records[fast].t.size
+    assert np.isnan(problem.simulate(wild, [], fast)).all()
+    assert np.isfinite(problem.simulate(wild, [], 0)).all() and np.isfinite(problem.simulate(TRUE, [], fast)).all()
+    # a refit from there refuses the step into it (NaN cost) and does not wait for its simulation
+    assert np.isnan(problem.residual(wild, [], [fast])).all()
+
+
 def test_kept_jacobian_refit_never_raises_the_cost_and_keeps_its_budget(problem):
     units = list(range(len(problem.units)))
     truth = Layout(TRUE, EFFECTS, RATE_HZ)

@@ -148,14 +148,14 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
     verdict["effect_axes"] = {e: [rec.outputs[i] for i in ax] for e, ax in axes_idx.items()}
     chosen = list(choice["chosen"])
     lin_params, lin_effects = augmented(design, units, params, rec, chosen, axes_idx)
-    problems = {d: Problem(recs, units, sigma, d) for d in (False, True)}
+    problems = {d: Problem(recs, units, sigma, d, core=params) for d in (False, True)}
     problem = problems[DRIFT in chosen]
     everything = list(range(len(units)))
     linear = Layout(lin_params if chosen else params, lin_effects, problem.rate_hz)
     layout, (start_cost, _) = better_start(problem, everything, [
         linear, Layout(params, without_effects(linear.tables), problem.rate_hz)])
     say("how far: the augmented model refitted by nonlinear least squares")
-    full_evals, fold_evals = budgets(problem.entries(everything), layout.size)
+    full_evals, fold_evals = budgets(problem.entries(everything), layout.size, problem.work)
     full = refit_model(problem, layout, everything, max_nfev=full_evals if chosen else 1)
     say("how far: held-out gap before and after, both models refitted without each record")
     held = heldout(design, units, recs, rec, params, chosen, axes_idx, full, structure(layout), problems,

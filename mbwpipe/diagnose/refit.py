@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from .._lsq import LSQResult, levenberg_marquardt, parallel_columns
 from ..augmented import build_augmented
 from ..effects import apply_inputs, apply_outputs
-from ..model import BoucWenParams, free_entries, simulate
+from ..model import BoucWenParams, free_entries, integration_steps, simulate
 from .candidates import DAMPING_RANGE, FD_FLOOR, MODE_HIGH_FRACTION, MODE_LOW_HZ, Unit, _nuisance
 from .records import FloatArray, Record, thin_slice
 from .selection import RIDGE
@@ -49,7 +49,13 @@ FOLD_WORK = 2e6  # ... given by this budget of residual rows per fold ...
 FOLD_EVALS_MAX = 20  # ... and up to this many on small ones
 FROZEN_MIN_STEP = 1.0 / 256  # the shortest fraction of a kept-Jacobian step tried
 AMPLIFIER_HZ = (10.0, 1e7)  # bounds of the amplifier bandwidth, Hz
+STEPS_PER_SAMPLE_CAP = 20  # a model is not simulated on a record where it needs more integration steps per
+STEPS_GROWTH_CAP = 4  # sample than this, or than this many times the classical model's there (a step of the
+#                       refit into hysteresis that saturates within a fraction of a volt is refused, not waited for)
 _RNG = np.random.default_rng(0)  # the predictive effects draw nothing
+# a step a refit tries and rejects may overflow or leave the integration cap (NaN): expected, not reported
+# (np.errstate is per thread: it decorates what the pools' threads run)
+_QUIET = np.errstate(over="ignore", invalid="ignore")
 
 
 @dataclass(frozen=True)
@@ -174,7 +180,7 @@ class Layout:
         return p, tables
 
 
-def budgets(rows: int, size: int) -> tuple[int, int]:
+def budgets(rows: int, size: int, work: float = 1.0) -> tuple[int, int]:
     """Residual evaluations of the full refit and of each held-out fold for a problem of ``rows`` scored
     residual entries and ``size`` parameters (more iterations where each costs little; deterministic).
 
@@ -182,14 +188,19 @@ def budgets(rows: int, size: int) -> tuple[int, int]:
     ----------
     rows, size : int
         Residual entries on every unit, parameters.
+    work : float
+        Integration steps per sample of the classical model (:attr:`Problem.work`): a simulation costs this
+        many times more than one step per sample, and the budgets are that many times smaller (down to
+        ``FULL_EVALS`` and ``FOLD_EVALS``).
 
     Returns
     -------
     (int, int)
         Budgets of the full refit and of each fold.
     """
-    full = int(np.clip(4 * FULL_WORK / max(rows * size, 1), FULL_EVALS, FULL_EVALS_MAX))
-    fold = int(np.clip(FOLD_WORK / max(rows, 1), FOLD_EVALS, FOLD_EVALS_MAX))
+    w = max(float(work), 1.0)
+    full = int(np.clip(4 * FULL_WORK / max(rows * size * w, 1), FULL_EVALS, FULL_EVALS_MAX))
+    fold = int(np.clip(FOLD_WORK / max(rows * w, 1), FOLD_EVALS, FOLD_EVALS_MAX))
     return full, fold
 
 
@@ -275,15 +286,25 @@ class Problem:
         Noise floor per output, µm (the residual is scaled by it).
     drift : bool
         Project the drift terms out of every unit, beside its offset.
+    core : BoucWenParams, optional
+        The classical model: a model needing more than ``STEPS_GROWTH_CAP`` times its integration steps on a
+        record (and more than ``STEPS_PER_SAMPLE_CAP`` per sample) is not simulated there, its output NaN (a
+        refit's step rejected); without it only the per-sample cap holds.
     """
 
-    def __init__(self, records: Sequence[Record], units: Sequence[Unit], sigma: FloatArray, drift: bool) -> None:
+    def __init__(self, records: Sequence[Record], units: Sequence[Unit], sigma: FloatArray, drift: bool,
+                 core: BoucWenParams | None = None) -> None:
         self.records: list[_Record] = []
         slices = [thin_slice(r) for r in records]
         for r, s in zip(records, slices):
             t = r.t[s]
             rate = (t.size - 1) / max(float(t[-1] - t[0]), 1e-12)
             self.records.append(_Record(t, np.ascontiguousarray(r.U[s]), np.ascontiguousarray(r.Y[s]), rate))
+        base = [max(r.t.size - 1, 1) for r in self.records]
+        steps = [integration_steps(core, r.U) if core is not None else b for r, b in zip(self.records, base)]
+        self._step_caps = [max(STEPS_PER_SAMPLE_CAP * b, STEPS_GROWTH_CAP * n) for b, n in zip(base, steps)]
+        #: integration steps per sample of the classical model over the records (1.0: no step is cut)
+        self.work = float(sum(steps)) / float(sum(base))
         self.units = list(units)
         self.sigma = np.asarray(sigma, dtype=np.float64)
         self.rows: list[NDArray[np.int64]] = []
@@ -325,8 +346,11 @@ class Problem:
         r = self.records[q]
         fx = build_augmented(params, tables, sample_rate_hz=r.rate_hz)
         Uc = apply_inputs(fx, r.t, r.U, _RNG)
+        if integration_steps(params, Uc) > self._step_caps[q]:
+            return fx, Uc, np.full((r.t.size, params.n_outputs), np.nan)
         return fx, Uc, simulate(params, Uc)
 
+    @_QUIET
     def _scored(self, Y: FloatArray, u: int) -> FloatArray:
         """Unit ``u``'s residual (measured minus ``Y``, in noise floors) with its nuisance projected out."""
         res = np.subtract(self._measured[u], Y.take(self.rows[u], axis=0))
@@ -340,6 +364,7 @@ class Problem:
             res -= Q @ c
         return res.ravel()
 
+    @_QUIET
     def simulate(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], q: int, *,
                  core: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
         """Output of the augmented model on record ``q``'s simulated samples.
@@ -450,7 +475,9 @@ class Problem:
             p, tabs = layout.unpack(xc)
             reruns_core = c < layout.n_theta or layout.slots[c - layout.n_theta].core
             sims = {q: self.simulate(p, tabs, q, core=None if reruns_core else cached[q][1:]) for q in records}
-            return (np.concatenate([self._scored(sims[self.units[u][0]], u) for u in units]) - f0) / signed[c]
+            col = (np.concatenate([self._scored(sims[self.units[u][0]], u) for u in units]) - f0) / signed[c]
+            # a step over the integration cap (the point at its edge): no information in that direction
+            return col if np.all(np.isfinite(col)) else np.zeros_like(col)
 
         J = np.empty((f0.size, x.size), order="F")
         cols = [(lambda c=c: column(c)) for c in range(x.size)]
@@ -479,6 +506,7 @@ class Refit:
     result: LSQResult
 
 
+@_QUIET
 def refit_model(problem: Problem, layout: Layout, units: Sequence[int], *, max_nfev: int = FULL_EVALS,
           jacobian: FloatArray | None = None) -> Refit:
     """Refit ``layout``'s model on ``units`` by Levenberg-Marquardt from its start.
@@ -558,6 +586,7 @@ class KeptJacobian:
         return cls(blocks, normals)
 
 
+@_QUIET
 def refit_frozen(problem: Problem, layout: Layout, units: Sequence[int], kept: KeptJacobian, *,
                  max_nfev: int = FOLD_EVALS) -> Refit:
     """Refit ``layout``'s model on ``units`` by Gauss-Newton steps with a kept Jacobian, on the true residual.
