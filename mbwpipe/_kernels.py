@@ -59,10 +59,10 @@ import os
 import sys
 import tempfile
 import threading
+from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
 from typing import Any
-from collections.abc import Sequence
 
 from numba import njit, types
 
@@ -868,8 +868,12 @@ def _load(kind: str, n: int, k: int) -> ModuleType:
     return mod
 
 
+def _supported(n: int, k: int) -> bool:
+    return 1 <= n <= MAX_DIM and 1 <= k <= MAX_DIM
+
+
 def _kernel(kind: str, n: int, k: int) -> ModuleType:
-    if not (1 <= n <= MAX_DIM and 1 <= k <= MAX_DIM):
+    if not _supported(n, k):
         raise ValueError(f"model size {n}x{k} outside the supported 1..{MAX_DIM}")
     key = (kind, n, k)
     with _lock:
@@ -905,7 +909,7 @@ def warm(tasks: Sequence[tuple[str, int, int]], processes: int) -> None:
         An unknown kernel or a shape outside 1 to ``MAX_DIM``.
     """
     for kind, n, k in tasks:
-        if kind not in _SOURCES or not (1 <= n <= MAX_DIM and 1 <= k <= MAX_DIM):
+        if kind not in _SOURCES or not _supported(n, k):
             raise ValueError(f"no kernel {kind!r} of shape {n}x{k} (kinds {sorted(_SOURCES)}, 1..{MAX_DIM})")
     # longest first (a compensator costs about 1.3 paths of its shape): the processes finish together
     order = sorted(set(tasks), key=lambda t: (-t[1] * t[2] * (1.3 if t[0] == "comp" else 1.0), t))
