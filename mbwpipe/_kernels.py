@@ -324,6 +324,48 @@ def store_sample(D, U, q, h, H, Y):  # pragma: no cover - compiled
         Y[q, i] = acc - h[i]
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def count_steps(L, U, limit):  # pragma: no cover - compiled
+    """Integration steps of a path: per sample ``max(1, ceil(eps / EPS_SUBSTEP))``, as the kernels cut them.
+
+    ``eps = max_i sum_j L_ij |U[q, j] - U[q-1, j]|`` over the first ``L.shape[1]`` inputs (the fed-back
+    states' columns of ``|B| + |Gamma|``, per V); a non-finite or huge step counts ``MAX_SUBSTEPS``.
+
+    Parameters
+    ----------
+    L : ndarray, shape (n, m)
+        ``|B| + |Gamma|`` over the fed-back columns, 1/V.
+    U : ndarray, shape (N, k), k >= m
+        Input voltages, V.
+    limit : float
+        Counting stops at the first sample where the count exceeds it (the count returned is then only
+        known to be larger).
+
+    Returns
+    -------
+    float
+        The number of steps from sample 0 to the last (or to where ``limit`` was passed).
+    """
+    total = 0.0
+    for q in range(1, U.shape[0]):
+        eps = 0.0
+        for i in range(L.shape[0]):
+            s = 0.0
+            for j in range(L.shape[1]):
+                s += L[i, j] * abs(U[q, j] - U[q - 1, j])
+            if s > eps or s != s:  # larger, or NaN (which stays)
+                eps = s
+        if eps <= EPS_SUBSTEP:
+            total += 1.0
+        elif eps < EPS_SUBSTEP * MAX_SUBSTEPS:
+            total += math.ceil(eps / EPS_SUBSTEP)
+        else:
+            total += MAX_SUBSTEPS
+        if total > limit:
+            break
+    return total
+
+
 @functools.cache
 def _general_digest() -> str:
     """Digest of the generic step's source (it is linked into every cached kernel)."""
@@ -565,7 +607,8 @@ def _header(n: int, k: int, what: str) -> list[str]:
         "import math",
         "import numpy as np",
         "from numba import njit",
-        "from mbwpipe._kernels import COMP_SIGNATURE, PATH_SIGNATURE, general_step, step_kind, store_sample",
+        "from mbwpipe._kernels import COMP_SIGNATURE, PATH_SIGNATURE, RUN_SIGNATURE",
+        "from mbwpipe._kernels import general_step, step_kind, store_sample",
         "",
         "",
     ]
@@ -582,8 +625,6 @@ def _work(n: int, k: int, m: int) -> list[str]:
     ]
 
 
-_JIT = f"@njit(**{_NJIT!r})"
-
 # The two entry points are compiled for one signature each, read-only inputs (a writable array converts to it),
 # C-contiguous arrays: a call with writable inputs where another passed read-only ones would otherwise compile
 # the whole kernel a second time (half a minute for a 3x3 shape).
@@ -593,7 +634,12 @@ _OUT2 = types.Array(types.float64, 2, "C")
 PATH_SIGNATURE = types.int64(_IN2, _IN2, _IN2, _IN2, _IN2, _IN1, _OUT2, _OUT2)
 COMP_SIGNATURE = types.boolean(_IN2, _IN2, _IN2, _IN2, _IN2, _IN2, _IN1, _IN1, types.boolean, types.int64,
                                types.float64, _OUT2, _OUT2, _OUT2, types.Array(types.int64, 1, "C"))
+# the run loops too: called with the literal 1 as first sample and with a variable, an open signature compiles
+# each of them twice (7 s of a 3x2 path kernel's 31 s)
+_OUT1 = types.Array(types.float64, 1, "C")
+RUN_SIGNATURE = types.int64(_IN2, _IN2, _IN2, _IN2, _IN2, _OUT2, _OUT2, _OUT1, _OUT1, types.int64)
 _JIT_PATH = f"@njit(PATH_SIGNATURE, **{_NJIT!r})"
+_JIT_RUN = f"@njit(RUN_SIGNATURE, **{_NJIT!r})"
 _JIT_COMP = f"@njit(COMP_SIGNATURE, **{_NJIT!r})"
 
 
@@ -608,7 +654,7 @@ def _run_loop(n: int, k: int, m: int, multi: bool) -> list[str]:
     state travels in ``xh`` (µm) and ``xsg`` (orthant signs).
     """
     name = "steps_multi" if multi else "steps_single"
-    L = [_JIT, f"def {name}(D, A, B, G, U, H, Y, xh, xsg, q0):",
+    L = [_JIT_RUN, f"def {name}(D, A, B, G, U, H, Y, xh, xsg, q0):",
          "    N = U.shape[0]", "    wh = H.shape[0] == N"]
     L += _constants(n, k, m)
     L += [f"    h{i} = xh[{i}]" for i in range(n)]

@@ -14,13 +14,14 @@ Array convention, everywhere in mbwpipe: time on axis 0, channels on axis 1,
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._kernels import EPS_SUBSTEP, MAX_DIM, MAX_SUBSTEPS, path_kernel
+from ._kernels import EPS_SUBSTEP, MAX_DIM, MAX_SUBSTEPS, count_steps, path_kernel
 from .errors import InputError
 
 FloatArray = NDArray[np.float64]
@@ -352,7 +353,7 @@ def simulate(
     return _run(params, Ua, _initial_state(params, h0), np.empty((1, params.n_outputs)), out)
 
 
-def integration_steps(params: BoucWenParams, U: ArrayLike) -> int:
+def integration_steps(params: BoucWenParams, U: ArrayLike, limit: float = math.inf) -> int:
     """The number of integration steps the kernel takes on ``U``: one per sample, more where a step is cut.
 
     A step whose bound ``eps = max_i sum_j (|B_ij| + |Gamma_ij|) |dU_j|`` (j over the fed-back states)
@@ -367,20 +368,19 @@ def integration_steps(params: BoucWenParams, U: ArrayLike) -> int:
         The model.
     U : array_like, shape (N, k)
         Input voltages, V.
+    limit : float, optional
+        Stop counting as soon as the count exceeds it (a cheap test of a budget): the count returned is
+        then larger than ``limit``, not the total.
 
     Returns
     -------
     int
         Steps, at least ``N - 1``; a non-finite or huge step counts ``MAX_SUBSTEPS``.
     """
-    Ua = np.asarray(U, dtype=np.float64)
+    Ua = np.ascontiguousarray(U, dtype=np.float64)
     Ua = Ua.reshape(Ua.shape[0], -1)
     m = min(params.n_outputs, params.n_inputs)
     if Ua.shape[0] < 2:
         return 0
     L = np.abs(params.B[:, :m]) + np.abs(params.Gamma[:, :m])
-    eps = np.max(np.abs(np.diff(Ua[:, :m], axis=0)) @ L.T, axis=1)
-    with np.errstate(invalid="ignore", over="ignore"):
-        cuts = np.where(np.isfinite(eps), np.ceil(np.minimum(eps, EPS_SUBSTEP * MAX_SUBSTEPS) / EPS_SUBSTEP),
-                        MAX_SUBSTEPS)
-    return int(np.sum(np.maximum(cuts, 1.0)))
+    return int(count_steps(np.ascontiguousarray(L), Ua, float(limit)))

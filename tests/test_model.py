@@ -324,3 +324,17 @@ def test_integration_steps_count_the_cut_steps():
     # over-actuated: the padded columns of B and Gamma (j >= n) feed nothing back and cut nothing
     wide = BoucWenParams(D=[[0.1, 0.1]], A=[[0.04, 0.04]], B=[[0.007, 50.0]], Gamma=[[0.0016, 50.0]])
     assert integration_steps(wide, np.column_stack([U[:, 0], 10 * U[:, 0]])) == 100
+
+
+def test_integration_steps_stop_at_a_limit_and_count_bad_steps_as_the_most():
+    from mbwpipe._kernels import MAX_SUBSTEPS
+    from mbwpipe.model import integration_steps
+
+    p = BoucWenParams(D=np.eye(2) * 0.1, A=np.eye(2) * 0.05, B=np.eye(2) * 0.007, Gamma=np.eye(2) * 0.001)
+    U = np.zeros((1001, 2))
+    U[500:, 1] = 1e3  # one step of 1 kV on the second input: eps 8, 160 sub-steps
+    assert integration_steps(p, U) == 999 + 160
+    # the count stops past the limit: larger than it, smaller than the total
+    assert 100 < integration_steps(p, U, limit=100) < 999 + 160
+    U[700, 0] = np.nan  # a non-finite input on one axis counts as the most steps, whatever the other
+    assert integration_steps(p, U) == 997 + 160 + 2 * MAX_SUBSTEPS

@@ -346,7 +346,7 @@ class Problem:
         r = self.records[q]
         fx = build_augmented(params, tables, sample_rate_hz=r.rate_hz)
         Uc = apply_inputs(fx, r.t, r.U, _RNG)
-        if integration_steps(params, Uc) > self._step_caps[q]:
+        if integration_steps(params, Uc, limit=self._step_caps[q]) > self._step_caps[q]:
             return fx, Uc, np.full((r.t.size, params.n_outputs), np.nan)
         return fx, Uc, simulate(params, Uc)
 

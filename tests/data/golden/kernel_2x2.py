@@ -3,10 +3,11 @@
 import math
 import numpy as np
 from numba import njit
-from mbwpipe._kernels import COMP_SIGNATURE, PATH_SIGNATURE, general_step, step_kind, store_sample
+from mbwpipe._kernels import COMP_SIGNATURE, PATH_SIGNATURE, RUN_SIGNATURE
+from mbwpipe._kernels import general_step, step_kind, store_sample
 
 
-@njit(**{'cache': True, 'nogil': True, 'error_model': 'numpy', 'fastmath': {'contract'}})
+@njit(RUN_SIGNATURE, **{'cache': True, 'nogil': True, 'error_model': 'numpy', 'fastmath': {'contract'}})
 def steps_single(D, A, B, G, U, H, Y, xh, xsg, q0):
     N = U.shape[0]
     wh = H.shape[0] == N
@@ -179,7 +180,7 @@ def steps_single(D, A, B, G, U, H, Y, xh, xsg, q0):
     return q
 
 
-@njit(**{'cache': True, 'nogil': True, 'error_model': 'numpy', 'fastmath': {'contract'}})
+@njit(RUN_SIGNATURE, **{'cache': True, 'nogil': True, 'error_model': 'numpy', 'fastmath': {'contract'}})
 def steps_multi(D, A, B, G, U, H, Y, xh, xsg, q0):
     N = U.shape[0]
     wh = H.shape[0] == N
