@@ -447,8 +447,10 @@ def scenario(
 @_guard("diagnose")
 def diagnose(
     recording: Annotated[Path, typer.Argument(help="Recording (.mcap), simulated or ingested.")],
-    params_file: Annotated[Path, typer.Option("--params", help="The identified classical model (.json).")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Diagnosis to write (.json, mbwpipe.gap).")],
+    params_file: Annotated[Path | None, typer.Option(
+        "--params", help="The identified classical model (.json); without it, a linear core y = D u fitted to "
+                         "the recording (for a device identify refuses).")] = None,
     report: Annotated[Path | None, typer.Option("--report", help="Markdown report to write.")] = None,
     augmented: Annotated[
         Path | None, typer.Option("--augmented", help="Augmented parameter file to write (.json).")
@@ -457,7 +459,8 @@ def diagnose(
 ) -> None:
     """Where the model misses the data, which unmodelled effect causes it, how far it shrinks once added."""
     from ._io import file_provenance, to_json, write_all_atomic
-    from .diagnose import augmented_params_file
+    from .diagnose import augmented_params_file, linear_core
+    from .diagnose.records import LINEAR_CORE
     from .diagnose import diagnose as run
     from .formats.gap import gap_document
     from .formats.params import params_to_json, read_params_file
@@ -467,17 +470,23 @@ def diagnose(
     outs = [p for p in (output, report, augmented) if p is not None]
     if len({p.resolve() for p in outs}) != len(outs):
         raise InputError("--output, --report and --augmented must be different files")
+    inputs = [recording] if params_file is None else [recording, params_file]
     for o in outs:
-        _distinct_output(o, recording, params_file)
+        _distinct_output(o, *inputs)
     rec = read_recording(recording)
-    doc = read_params_file(params_file)
-    res = run(rec, doc.params, progress=_say(quiet))
-    gap = dataclasses.replace(res.gap, provenance=file_provenance(recording=recording, params=params_file))
+    if params_file is None:
+        core, provenance = linear_core(rec), file_provenance(recording=recording) | {"core": LINEAR_CORE}
+    else:
+        core, provenance = read_params_file(params_file).params, file_provenance(recording=recording,
+                                                                                  params=params_file)
+    res = run(rec, core, progress=_say(quiet))
+    gap = dataclasses.replace(res.gap, provenance=provenance)
     texts = [(output, to_json(gap_document(gap)).encode())]
     if report is not None:
         texts.append((report, gap_markdown(gap).encode()))
     if augmented is not None:
-        aug = augmented_params_file(res, classical=params_file.name, recording=recording.name)
+        aug = augmented_params_file(res, classical=LINEAR_CORE if params_file is None else params_file.name,
+                                    recording=recording.name)
         texts.append((augmented, params_to_json(aug).encode()))
     write_all_atomic(texts)
     v = gap.verdict

@@ -570,7 +570,8 @@ def _reasons(tried: Sequence[dict[str, Any]]) -> str:
 def _hint(fit_h0: bool) -> str:
     first = "" if fit_h0 else "if the records do not start from a depoled state, try initial_state='fit'; "
     return first + ("if the output is not a rate-independent hysteresis of the input (dynamics, a wrong time base "
-                    "or unit), the model class is wrong: see mbwpipe diagnose")
+                    "or unit), the model class is wrong: mbwpipe diagnose REC without --params says what the output is "
+                    "(from a linear core)")
 
 
 # --------------------------------------------------------------------------

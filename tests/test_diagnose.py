@@ -135,6 +135,60 @@ def test_dynamics_dominated_record_is_named_dynamics():
     assert d.gap.augmented["refit"]["chi2"] < 0.1 * d.gap.augmented["refit"]["chi2_linear_start"]
 
 
+def test_linear_core_recovers_a_linear_plant_with_an_offset_per_experiment():
+    from mbwpipe.diagnose import linear_core
+
+    rng = np.random.default_rng(3)
+    D = np.array([[0.12, 0.01, -0.02], [0.02, 0.09, 0.005]])  # 2 outputs, 3 inputs, µm/V
+    exps = []
+    for e, offset in enumerate(([0.3, -0.1], [-2.0, 1.5])):
+        t = np.arange(500) / 100.0
+        U = rng.uniform(-100, 100, (500, 3))
+        exps.append(Experiment(f"e{e}", t, U, U @ D.T + np.array(offset)))
+    still = np.zeros((100, 3))  # an experiment where nothing moves adds an offset and nothing else
+    exps.append(Experiment("rest", np.arange(100) / 100.0, still, np.full((100, 2), 0.7)))
+    rec = Recording(("x", "y", "z"), ("x", "y"), tuple(exps), source="lab")
+    core = linear_core(rec)
+    np.testing.assert_allclose(core.D, D, atol=1e-12)
+    assert not (core.A.any() or core.B.any() or core.Gamma.any())
+    assert (core.inputs, core.outputs) == (rec.inputs, rec.outputs)
+    np.testing.assert_allclose(simulate(core, exps[0].U), exps[0].U @ core.D.T, atol=1e-12)  # the state stays 0
+
+
+@pytest.mark.slow
+def test_a_device_identify_refuses_is_diagnosed_from_a_linear_core(tmp_path):
+    # a 1x1 device that is a 300 Hz mode (zeta 0.05) and nothing else, on a 5-500 Hz chirp and a 120 Hz sine:
+    # every start of identify ends in a degenerate corner (after 1.5 min: not run here; its error points to
+    # diagnose without --params, tests/test_identify.py); diagnose without --params names the dynamics
+    from scipy import signal
+
+    from mbwpipe.formats.recording import write_recording
+
+    w0 = 2 * np.pi * 300.0
+    mode = signal.TransferFunction([0.1 * w0**2], [1, 2 * 0.05 * w0, w0**2])
+    rng = np.random.default_rng(3)
+    exps = []
+    for name, seconds, drive in (("chirp", 4.0, lambda t: signal.chirp(t, 5, t[-1], 500)),
+                                 ("sine", 2.0, lambda t: np.sin(2 * np.pi * 120 * t))):
+        t = np.arange(int(seconds * 1e4)) / 1e4
+        u = 100 * drive(t)
+        y = signal.lsim(mode, u, t)[1] + rng.normal(0, 0.002, t.size)
+        exps.append(Experiment(name, t, u[:, None], y[:, None]))
+    path = tmp_path / "mode.mcap"
+    write_recording(path, Recording(("x",), ("x",), tuple(exps), source="lab"))
+    runner = CliRunner()
+    res = runner.invoke(app, ["diagnose", str(path), "-o", str(tmp_path / "gap.json"), "-q",
+                              "--augmented", str(tmp_path / "aug.json")])
+    assert res.exit_code == 0, res.output
+    gap = json.loads((tmp_path / "gap.json").read_text())
+    assert gap["verdict"]["effects"] == ["dynamics"]
+    assert gap["heldout"]["overall"]["shrinkage"] > 0.8
+    assert "linear core" in gap["provenance"]["core"] and "params" not in gap["provenance"]
+    aug = json.loads((tmp_path / "aug.json").read_text())
+    assert "linear core" in aug["provenance"]["classical"]
+    assert [e["type"] for e in aug["effects"]] == ["dynamics"]
+
+
 def test_mismatched_params():
     rec = record(draw(1))
     with pytest.raises(InputError, match="parameters are for"):

@@ -273,7 +273,7 @@ def test_degenerate_corner_is_refused_not_returned():
     w0 = 2 * np.pi * 30
     _, y, _ = signal.lsim(signal.TransferFunction([0.1 * w0**2], [1, 0.1 * w0, w0**2]), u, t)
     rec = Recording(("x",), ("x",), (Experiment("ms", t, u[:, None], y[:, None]),), source="simulated")
-    with pytest.raises(IdentificationError, match="degenerate corner.*B ~ -Gamma.*model class is wrong"):
+    with pytest.raises(IdentificationError, match="degenerate corner.*B ~ -Gamma.*model class is wrong: mbwpipe diagnose REC without --params"):
         identify(rec)
 
 

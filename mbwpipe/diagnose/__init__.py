@@ -32,6 +32,9 @@ package (one per step of the method):
    simulation running through the earlier part so that the hysteresis state
    carries over.
 
+Without an identified model (a device :func:`mbwpipe.identify.identify` refuses), :func:`linear_core`
+gives the classical model ``y = D u`` by least squares, and the diagnosis says what the rest is.
+
 Unknown initial state (:mod:`.records`): the samples before the first turning point of each
 record (the start-up segment, where a real rig's initial hysteresis state is
 unknown) are left out of every fit and score.
@@ -54,12 +57,12 @@ from ..formats.recording import Recording
 from ..model import BoucWenParams
 from .candidates import CANDIDATES, build
 from .heldout import SPLIT_FRACTION, augmented, heldout, structure
-from .records import noise_floor, records
+from .records import linear_core, noise_floor, records
 from .refit import Layout, Problem, better_start, budgets, refit_model, without_effects
 from .selection import ADD_FLOOR, ADD_FRACTION, DRIFT, STRUCTURED, select
 from .where import localise
 
-__all__ = ["CANDIDATES", "VERDICTS", "Diagnosis", "augmented_params_file", "diagnose", "noise_floor"]
+__all__ = ["CANDIDATES", "VERDICTS", "Diagnosis", "augmented_params_file", "diagnose", "linear_core", "noise_floor"]
 
 VERDICTS = ("none", *CANDIDATES, "unexplained")
 CREEP_MIN_S = 30.0  # a record this long (or a hold) can show creep

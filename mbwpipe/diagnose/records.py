@@ -25,6 +25,7 @@ SLOW_RATE_HZ = 250.0  # slow records are thinned to about this rate for fitting
 HOLD_MIN_S = 1.0  # a plateau at least this long makes a record a hold
 STILL_RTOL = 1e-9  # an input step below this fraction of its scale is no movement
 TURN_FRACTION = 0.05  # turning points: reversals by at least this fraction of the input's range
+LINEAR_CORE = "linear core y = D u (least squares, no hysteresis)"  # what a diagnosis without a model starts from
 
 
 @dataclass(frozen=True)
@@ -122,6 +123,38 @@ def records(rec: Recording, params: BoucWenParams) -> list[Record]:
         keep = _start_mask(e.U, tuple(rec.inputs.index(m) for m in moved))
         out.append(Record(e.name, e.t, e.U, e.Y, tuple(rec.inputs.index(m) for m in moved), fast, hold, keep, Ym))
     return out
+
+
+def linear_core(rec: Recording) -> BoucWenParams:
+    """A classical model without hysteresis, for a recording that has none identified: ``y = D u``.
+
+    ``D`` (n, k) µm/V by least squares over every sample of every experiment, each experiment with its own
+    offset (its unknown start-up state); ``A = B = Gamma = 0`` (the hysteresis state stays 0).  For a device
+    :func:`mbwpipe.identify.identify` refuses (a loop that is not a rate-independent hysteresis: a bending mode
+    driven through its resonance), so that the diagnosis can still say what the output is.  An input that
+    never moves gets a zero column.
+
+    Parameters
+    ----------
+    rec : Recording
+        The recording.
+
+    Returns
+    -------
+    BoucWenParams
+        The linear core, with the recording's input and output names.
+    """
+    k, n = len(rec.inputs), len(rec.outputs)
+    blocks, ys = [], []
+    for e, exp in enumerate(rec.experiments):
+        offsets = np.zeros((exp.t.size, len(rec.experiments)))
+        offsets[:, e] = 1.0
+        blocks.append(np.hstack([np.asarray(exp.U, dtype=np.float64), offsets]))
+        ys.append(np.asarray(exp.Y, dtype=np.float64))
+    coef = np.linalg.lstsq(np.vstack(blocks), np.vstack(ys), rcond=None)[0]
+    D = np.ascontiguousarray(coef[:k].T)
+    zero = np.zeros((n, k))
+    return BoucWenParams(D=D, A=zero, B=zero, Gamma=zero, inputs=rec.inputs, outputs=rec.outputs)
 
 
 def noise_floor(records: Sequence[Record]) -> FloatArray:
