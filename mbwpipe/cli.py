@@ -21,7 +21,7 @@ import typer
 from typer import _click  # typer's own copy of Click (typer >= 0.26 does not import click)
 from typer.core import TyperGroup
 
-from . import __version__
+from . import __version__, _threads
 from ._lsq import SolverName
 from .compensate import BaselineName, CompensatorName, LoopName, OnSaturation
 from .errors import InputError, MbwpipeError
@@ -112,6 +112,7 @@ def _guard(command: str) -> Callable[[F], F]:
         @functools.wraps(fn)
         def wrapper(*args: Any, **kwargs: Any) -> Any:
             try:
+                _threads.workers(1)  # a bad MBWPIPE_THREADS is refused before any work, not at the first pool
                 return fn(*args, **kwargs)
             except MbwpipeError as exc:
                 _fail(command, str(exc), exc.exit_code)

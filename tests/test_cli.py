@@ -307,3 +307,15 @@ def test_identify_summary_pairs_direct_transfers_by_index(tmp_path):
     assert res.exit_code == 0, res.output
     assert "direct transfers RMS" in res.stdout
     assert json.loads((tmp_path / "p.json").read_text())["fit"]["direct_transfers"] == ["p<-a", "q<-b"]
+
+
+def test_a_bad_thread_count_is_refused_before_any_work(tmp_path, monkeypatch):
+    # MBWPIPE_THREADS is read by the thread pools; a bad value is refused when the command starts (not at the
+    # first pool, seconds into the work) in one line, and nothing is written
+    monkeypatch.setenv("MBWPIPE_THREADS", "two")
+    out = tmp_path / "rec.mcap"
+    res = CliRunner().invoke(app, ["characterize", "--rig", "pt230_94_ideal", "--suite", "paper", "-o", str(out)])
+    assert res.exit_code != 0
+    assert res.stderr.strip().splitlines() == ["mbwpipe characterize: error: MBWPIPE_THREADS must be a positive "
+                                               "integer, got 'two'"]
+    assert not out.exists() and not list(tmp_path.iterdir())
