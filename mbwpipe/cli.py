@@ -480,7 +480,10 @@ def diagnose(
     else:
         core, provenance = read_params_file(params_file).params, file_provenance(recording=recording,
                                                                                   params=params_file)
-    res = run(rec, core, progress=_say(quiet))
+    say = _say(quiet)
+    if params_file is None:
+        say(f"no --params: {LINEAR_CORE}; a hysteresis shows in the remainder (identify gives the classical model)")
+    res = run(rec, core, progress=say)
     gap = dataclasses.replace(res.gap, provenance=provenance)
     texts = [(output, to_json(gap_document(gap)).encode())]
     if report is not None:
