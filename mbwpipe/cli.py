@@ -471,18 +471,17 @@ def diagnose(
     outs = [p for p in (output, report, augmented) if p is not None]
     if len({p.resolve() for p in outs}) != len(outs):
         raise InputError("--output, --report and --augmented must be different files")
-    inputs = [recording] if params_file is None else [recording, params_file]
+    inputs = [p for p in (recording, params_file) if p is not None]
     for o in outs:
         _distinct_output(o, *inputs)
     rec = read_recording(recording)
+    say = _say(quiet)
     if params_file is None:
+        say(f"no --params: {LINEAR_CORE}; a hysteresis shows in the remainder (identify gives the classical model)")
         core, provenance = linear_core(rec), file_provenance(recording=recording) | {"core": LINEAR_CORE}
     else:
         core, provenance = read_params_file(params_file).params, file_provenance(recording=recording,
                                                                                   params=params_file)
-    say = _say(quiet)
-    if params_file is None:
-        say(f"no --params: {LINEAR_CORE}; a hysteresis shows in the remainder (identify gives the classical model)")
     res = run(rec, core, progress=say)
     gap = dataclasses.replace(res.gap, provenance=provenance)
     texts = [(output, to_json(gap_document(gap)).encode())]

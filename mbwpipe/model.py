@@ -379,8 +379,42 @@ def integration_steps(params: BoucWenParams, U: ArrayLike, limit: float = math.i
     """
     Ua = np.ascontiguousarray(U, dtype=np.float64)
     Ua = Ua.reshape(Ua.shape[0], -1)
-    m = min(params.n_outputs, params.n_inputs)
     if Ua.shape[0] < 2:
         return 0
-    L = np.abs(params.B[:, :m]) + np.abs(params.Gamma[:, :m])
-    return int(count_steps(np.ascontiguousarray(L), Ua, float(limit)))
+    return int(count_steps(_step_rates(params), Ua, float(limit)))
+
+
+def _step_rates(params: BoucWenParams) -> FloatArray:
+    """``|B| + |Gamma|`` over the fed-back columns (n, min(n, k)), 1/V: a step's ``eps`` per volt of each input."""
+    m = min(params.n_outputs, params.n_inputs)
+    return np.ascontiguousarray(np.abs(params.B[:, :m]) + np.abs(params.Gamma[:, :m]))
+
+
+def steps_exceed(params: BoucWenParams, U: FloatArray, limit: float, *, variation: FloatArray | None = None) -> bool:
+    """Whether the kernel needs more than ``limit`` integration steps on ``U`` (:func:`integration_steps`).
+
+    Each sample takes ``max(1, ceil(eps / EPS_SUBSTEP))`` steps, at most ``1 + eps / EPS_SUBSTEP``, and
+    ``eps <= sum_ij L_ij |dU_j|`` (``L`` = ``|B| + |Gamma|`` over the fed-back columns): over the path, at most
+    ``N - 1 + sum_ij L_ij V_j / EPS_SUBSTEP`` with ``V_j`` input j's total variation.  Below ``limit`` (nearly
+    always, for a budget of several steps per sample) the steps need no counting.
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The model.
+    U : ndarray, shape (N, k)
+        Input voltages, V.
+    limit : float
+        The budget of steps.
+    variation : ndarray, shape (k,), optional
+        ``sum_q |U[q] - U[q-1]|`` per input, V, when known (a path simulated many times).
+
+    Returns
+    -------
+    bool
+    """
+    if variation is None:
+        variation = np.sum(np.abs(np.diff(U, axis=0)), axis=0)
+    L = _step_rates(params)
+    bound = U.shape[0] + float(np.sum(L @ variation[:L.shape[1]])) / EPS_SUBSTEP * (1.0 + 1e-9)
+    return not bound <= limit and integration_steps(params, U, limit=limit) > limit

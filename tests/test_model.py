@@ -338,3 +338,17 @@ def test_integration_steps_stop_at_a_limit_and_count_bad_steps_as_the_most():
     assert 100 < integration_steps(p, U, limit=100) < 999 + 160
     U[700, 0] = np.nan  # a non-finite input on one axis counts as the most steps, whatever the other
     assert integration_steps(p, U) == 997 + 160 + 2 * MAX_SUBSTEPS
+
+
+def test_steps_exceed_agrees_with_the_count_whether_the_bound_decides_or_not():
+    from mbwpipe.model import integration_steps, steps_exceed
+
+    p = BoucWenParams(D=np.eye(2) * 0.1, A=np.eye(2) * 0.05, B=np.eye(2) * 0.007, Gamma=np.eye(2) * 0.001)
+    U = np.zeros((1001, 2))
+    U[500:, 1] = 1e3  # 999 steps of one sample and one of 160 sub-steps: 1159
+    total = integration_steps(p, U)
+    for limit in (100.0, 1158.0, 1159.0, 5000.0, 1e9):  # the bound (1000 + 8 / 0.05 = 1160) decides only above it
+        assert steps_exceed(p, U, limit) == (total > limit)
+        assert steps_exceed(p, U, limit, variation=np.array([0.0, 1e3])) == (total > limit)
+    U[700, 0] = np.nan  # a NaN bound: counted (two steps of MAX_SUBSTEPS each)
+    assert steps_exceed(p, U, 1e5) and not steps_exceed(p, U, 3e6)

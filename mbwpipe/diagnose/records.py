@@ -144,16 +144,11 @@ def linear_core(rec: Recording) -> BoucWenParams:
     BoucWenParams
         The linear core, with the recording's input and output names.
     """
-    k, n = len(rec.inputs), len(rec.outputs)
-    blocks, ys = [], []
-    for e, exp in enumerate(rec.experiments):
-        offsets = np.zeros((exp.t.size, len(rec.experiments)))
-        offsets[:, e] = 1.0
-        blocks.append(np.hstack([np.asarray(exp.U, dtype=np.float64), offsets]))
-        ys.append(np.asarray(exp.Y, dtype=np.float64))
-    coef = np.linalg.lstsq(np.vstack(blocks), np.vstack(ys), rcond=None)[0]
-    D = np.ascontiguousarray(coef[:k].T)
-    zero = np.zeros((n, k))
+    # an offset per experiment: the least squares of the signals less their experiment's mean
+    U = np.vstack([e.U - np.mean(e.U, axis=0) for e in rec.experiments])
+    Y = np.vstack([e.Y - np.mean(e.Y, axis=0) for e in rec.experiments])
+    D = np.ascontiguousarray(np.linalg.lstsq(U, Y, rcond=None)[0].T)
+    zero = np.zeros(D.shape)
     return BoucWenParams(D=D, A=zero, B=zero, Gamma=zero, inputs=rec.inputs, outputs=rec.outputs)
 
 

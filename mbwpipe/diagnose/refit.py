@@ -30,11 +30,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .._kernels import EPS_SUBSTEP
 from .._lsq import LSQResult, levenberg_marquardt, parallel_columns
 from ..augmented import build_augmented
 from ..effects import apply_inputs, apply_outputs
-from ..model import BoucWenParams, free_entries, integration_steps, simulate
+from ..model import BoucWenParams, free_entries, integration_steps, simulate, steps_exceed
 from .candidates import DAMPING_RANGE, FD_FLOOR, MODE_HIGH_FRACTION, MODE_LOW_HZ, Unit, _nuisance
 from .records import FloatArray, Record, thin_slice
 from .selection import RIDGE
@@ -307,7 +306,7 @@ class Problem:
         #: integration steps per sample of the classical model over the records (1.0: no step is cut)
         self.work = float(sum(steps)) / float(sum(base))
         # total variation of each record's voltages per input, V: a bound of its steps that is cheaper than
-        # counting them (:meth:`_over_cap`)
+        # counting them (:func:`mbwpipe.model.steps_exceed`)
         self._variation = [np.sum(np.abs(np.diff(r.U, axis=0)), axis=0) for r in self.records]
         self.units = list(units)
         self.sigma = np.asarray(sigma, dtype=np.float64)
@@ -350,26 +349,10 @@ class Problem:
         r = self.records[q]
         fx = build_augmented(params, tables, sample_rate_hz=r.rate_hz)
         Uc = apply_inputs(fx, r.t, r.U, _RNG)
-        if self._over_cap(params, Uc, q):
+        variation = self._variation[q] if Uc is r.U else None
+        if steps_exceed(params, Uc, self._step_caps[q], variation=variation):
             return fx, Uc, np.full((r.t.size, params.n_outputs), np.nan)
         return fx, Uc, simulate(params, Uc)
-
-    def _over_cap(self, params: BoucWenParams, Uc: FloatArray, q: int) -> bool:
-        """Whether the core needs more integration steps on ``Uc`` than record ``q``'s cap.
-
-        Each sample takes ``max(1, ceil(eps / EPS_SUBSTEP))`` steps, at most ``1 + eps / EPS_SUBSTEP``, and
-        ``eps <= sum_ij L_ij |dU_j|`` (``L = |B| + |Gamma|`` over the fed-back columns): over the record, at
-        most ``N - 1 + sum_ij L_ij V_j / EPS_SUBSTEP`` with ``V_j`` input j's total variation.  Below the cap
-        (nearly always) the steps need no counting.
-        """
-        cap = self._step_caps[q]
-        variation = self._variation[q] if Uc is self.records[q].U else np.sum(np.abs(np.diff(Uc, axis=0)), axis=0)
-        m = min(params.n_outputs, params.n_inputs)
-        L = np.abs(params.B[:, :m]) + np.abs(params.Gamma[:, :m])
-        bound = Uc.shape[0] + float(np.sum(L @ variation[:m])) / EPS_SUBSTEP * (1.0 + 1e-9)
-        if bound <= cap:
-            return False
-        return integration_steps(params, Uc, limit=cap) > cap
 
     @_QUIET
     def _scored(self, Y: FloatArray, u: int) -> FloatArray:
