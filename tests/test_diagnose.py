@@ -135,6 +135,24 @@ def test_dynamics_dominated_record_is_named_dynamics():
     assert d.gap.augmented["refit"]["chi2"] < 0.1 * d.gap.augmented["refit"]["chi2_linear_start"]
 
 
+def test_refit_finds_an_amplifier_lag_the_linear_fit_misses():
+    # a 1x1 rig with a 1273 Hz mode behind a 2.5 kHz amplifier: the linear fit of the "two modes and lag" form
+    # gives the lag a negative coefficient (a lead, spent on a second mode) and so no lag; the refit must still
+    # find it (it started at the bandwidth's upper bound, where the lag has no sensitivity: it stayed at 1e7 Hz,
+    # the mode at 1266 Hz with 79 % of the gain, chi2 1.7 per sample)
+    from .conftest import rect_rig
+
+    rig = parse_rig(rect_rig(1, 1, seed=3, noise=0.02).text
+                    + '\n[[effects]]\ntype = "dynamics"\nmode_hz = 1273.0\namplifier_hz = 2500.0\n')
+    rec = characterize(rig, suite="standard")
+    d = diagnose(rec, identify(rec).params)
+    (dyn,) = [e for e in d.effects if e["type"] == "dynamics"]
+    assert dyn["amplifier_hz"] == pytest.approx(2500.0, rel=0.1)
+    assert dyn["mode_hz"][0] == pytest.approx(1273.0, rel=0.002)
+    refit = d.gap.augmented["refit"]
+    assert refit["chi2"] < 1.1 * refit["samples"]  # at the noise floor
+
+
 def test_linear_core_recovers_a_linear_plant_with_an_offset_per_experiment():
     from mbwpipe.diagnose import linear_core
 

@@ -116,6 +116,7 @@ class Layout:
         self.tables = [copy.deepcopy(dict(t)) for t in tables if t["type"] != "drift"]
         self.mask = free_entries(*params.shape)
         self.n_theta = int(self.mask.sum())
+        self.rate_hz = rate_hz
         self.slots = _slots(self.tables, rate_hz)
 
     @property
@@ -140,7 +141,10 @@ class Layout:
         steps = [FD_RELATIVE * np.maximum(np.abs(theta), floor)]
         for s in self.slots:
             v = self._value(s)
-            xv = (np.log(v) if v > 0 else s.upper) if s.log else v
+            # a lag the linear fit did not find starts at the highest mode frequency, where its sensitivity lives
+            # (at the upper bound of AMPLIFIER_HZ it has none: the refit could never find one)
+            absent = np.log(MODE_HIGH_FRACTION * self.rate_hz) if s.key == "amplifier_hz" else s.upper
+            xv = (np.log(v) if v > 0 else absent) if s.log else v
             xv = float(np.clip(xv, s.lower, s.upper))
             x.append(np.array([xv]))
             lb.append(np.array([s.lower]))
