@@ -135,6 +135,7 @@ def test_dynamics_dominated_record_is_named_dynamics():
     assert d.gap.augmented["refit"]["chi2"] < 0.1 * d.gap.augmented["refit"]["chi2_linear_start"]
 
 
+@pytest.mark.slow
 def test_refit_finds_an_amplifier_lag_the_linear_fit_misses():
     # a 1x1 rig with a 1273 Hz mode behind a 2.5 kHz amplifier: the linear fit of the "two modes and lag" form
     # gives the lag a negative coefficient (a lead, spent on a second mode) and so no lag; the refit must still
