@@ -7,7 +7,7 @@ Python API (the command line is a thin layer over it)::
     Y = simulate(params, U)          # U (N, k) in V  ->  Y (N, n) in µm
 """
 
-__version__ = "0.1.0"
+from ._version import __version__
 
 from .formats.params import load_params, save_params
 from .formats.recording import Experiment, Recording, read_recording, write_recording

@@ -285,7 +285,7 @@ def check_version(origin: object, what: str, version: object, supported: int) ->
         A missing or unreadable version, one that is not a whole number >= 1
         (booleans and fractional floats included), or one newer than ``supported``.
     """
-    from . import __version__
+    from ._version import __version__
     from .errors import FormatError
 
     try:

@@ -64,7 +64,8 @@ def run_trial(seed: int, suite: str = "standard", campaign: str = "single") -> d
     dict
         ``seed``; ``truth`` (``effects``: type, variant, axes, magnitude of each); ``verdict`` (``effect``,
         ``effects``, ``axes``); ``exact`` (the library effects named are those hidden); and
-        ``heldout_shrinkage``, per hidden effect type its mean held-out shrinkage over its axes.
+        ``heldout_shrinkage``, per hidden effect type its mean held-out shrinkage over its axes (of the RMS), and
+        ``heldout_excess_shrinkage``, the same of the RMS beyond the noise floor.
     """
     from .diagnose import diagnose
     from .identify import identify
@@ -80,12 +81,15 @@ def run_trial(seed: int, suite: str = "standard", campaign: str = "single") -> d
     verdict = gap.verdict
     hidden = {t for t in truth.types if t in LIBRARY}
     shrink = {e["type"]: float(np.mean([gap.heldout["shrinkage"][a] for a in e["axes"]])) for e in truth.effects}
+    excess = {e["type"]: float(np.mean([gap.heldout["excess_shrinkage"][a] for a in e["axes"]]))
+              for e in truth.effects}
     return {
         "seed": seed,
         "truth": {"effects": [dict(e) for e in truth.effects]},
         "verdict": {"effect": verdict["effect"], "effects": verdict["effects"], "axes": verdict["axes"]},
         "exact": set(named_effects(verdict)) == hidden,
         "heldout_shrinkage": shrink,
+        "heldout_excess_shrinkage": excess,
     }
 
 
@@ -109,7 +113,8 @@ def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
         library effect: ``trials``, ``recall``, ``precision``); ``false_alarms_on_none`` (trials without any
         effect whose verdict is not ``none``) and ``n_none``; ``open_set_named_known`` (trials with an open-set
         effect where a library effect not hidden is named) and ``n_open_set``; ``heldout_shrinkage`` (median,
-        quartiles and values over hidden library effects, and the median per class); ``confusion`` (trials with
+        quartiles and values over hidden library effects, and the median per class) and
+        ``heldout_excess_shrinkage`` (the same of the RMS beyond the noise floor); ``confusion`` (trials with
         at most one hidden effect: truth -> dominant verdict); ``smallest_detected`` per effect.
     """
     from .diagnose import VERDICTS
@@ -130,12 +135,8 @@ def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
     compound = [tr for tr, h in zip(trials, lib) if len(h) >= 2]
     nones = [tr for tr, h in zip(trials, hidden) if not h]
     opens = [(tr, h, p) for tr, h, p, full in zip(trials, lib, named, hidden) if set(full) & set(OPEN_SET)]
-    shrink: dict[str, list[float]] = {e: [] for e in LIBRARY}
-    for tr in trials:
-        for e, v in tr["heldout_shrinkage"].items():
-            if e in LIBRARY:
-                shrink[e].append(float(v))
-    values = [v for e in LIBRARY for v in shrink[e]]
+    shrink = _shrinkage_summary(trials, "heldout_shrinkage")
+    excess = _shrinkage_summary(trials, "heldout_excess_shrinkage")
     kinds = ("none", *LIBRARY, *OPEN_SET)
     confusion = {t: {v: 0 for v in VERDICTS} for t in kinds}
     for tr, h in zip(trials, hidden):
@@ -161,14 +162,29 @@ def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "n_none": len(nones),
         "open_set_named_known": _ratio(sum(bool(p - h) for _, h, p in opens), len(opens)),
         "n_open_set": len(opens),
-        "heldout_shrinkage": {
-            "median": float(np.median(values)) if values else None,
-            "quartiles": [float(np.percentile(values, 25)), float(np.percentile(values, 75))] if values else None,
-            "values": values,
-            "median_per_effect": {e: float(np.median(v)) if v else None for e, v in shrink.items()},
-        },
+        "heldout_shrinkage": shrink,
+        "heldout_excess_shrinkage": excess,
         "confusion": confusion,
         "smallest_detected": smallest,
+    }
+
+
+def _shrinkage_summary(trials: Sequence[dict[str, Any]], key: str) -> dict[str, Any]:
+    """Median, quartiles, values and median per class of a per-trial shrinkage ``key`` over hidden library
+    effects (trials without the key, read from an older file, are left out)."""
+    from .scenario import LIBRARY
+
+    per: dict[str, list[float]] = {e: [] for e in LIBRARY}
+    for tr in trials:
+        for e, v in tr.get(key, {}).items():
+            if e in LIBRARY:
+                per[e].append(float(v))
+    values = [v for e in LIBRARY for v in per[e]]
+    return {
+        "median": float(np.median(values)) if values else None,
+        "quartiles": [float(np.percentile(values, 25)), float(np.percentile(values, 75))] if values else None,
+        "values": values,
+        "median_per_effect": {e: float(np.median(v)) if v else None for e, v in per.items()},
     }
 
 

@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .errors import InputError
 from .formats.recording import Experiment, Recording
 from .formats.rig import RigConfig

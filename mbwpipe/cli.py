@@ -21,7 +21,9 @@ import typer
 from typer import _click  # typer's own copy of Click (typer >= 0.26 does not import click)
 from typer.core import TyperGroup
 
-from . import __version__, _threads
+from . import _threads
+
+from ._version import __version__
 from ._lsq import SolverName
 from .compensate import BaselineName, CompensatorName, LoopName, OnSaturation
 from .errors import InputError, MbwpipeError
@@ -525,11 +527,13 @@ def blind(
                      + ([(report, blind_markdown(res).encode())] if report is not None else []))
     s = res.score
     med = s["heldout_shrinkage"]["median"]
+    ex = s["heldout_excess_shrinkage"]["median"]
     fa = s["false_alarms_on_none"]
     exact = s["exact_set"]
     typer.echo(f"{output}: {s['trials']} trials, exact set named {100 * exact:.0f} %, false alarms on none "
                f"{'-' if fa is None else f'{100 * fa:.0f} %'}, median held-out shrinkage "
-               f"{'-' if med is None else f'{100 * med:.0f} %'}")
+               f"{'-' if med is None else f'{100 * med:.0f} %'} (of the excess over the noise "
+               f"{'-' if ex is None else f'{100 * ex:.0f} %'})")
 
 
 @app.command()

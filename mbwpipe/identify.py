@@ -1216,7 +1216,7 @@ def parameter_file(result: IdentifyResult, rec: Recording, options: IdentifyOpti
     -------
     ParamsFile
     """
-    from . import __version__
+    from ._version import __version__
     from ._io import sha256_file
 
     path = Path(recording_file)

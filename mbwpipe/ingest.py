@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from ._io import sha256_file
 from .errors import InputError
 from .formats.lab import LabOptions, read_lab_file

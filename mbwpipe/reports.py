@@ -129,13 +129,23 @@ def gap_markdown(g: Gap) -> str:
     L += ["", "## How far: held-out gap", "", h["note"] + ".", ""]
     if "split" in h:
         L += [h["split"] + ".", ""]
-    L += ["| axis | RMS before (µm) | RMS after (µm) | before (% of range) | after (% of range) | shrinkage |",
-          "|---|---:|---:|---:|---:|---:|"]
+    excess = "excess_shrinkage" in h  # files written before session 10 have no excess over the noise
+    L += ["| axis | RMS before (µm) | RMS after (µm) | before (% of range) | after (% of range) | shrinkage |"
+          + (" excess before (µm) | excess after (µm) | excess shrinkage |" if excess else ""),
+          "|---|---:|---:|---:|---:|---:|" + ("---:|---:|---:|" if excess else "")]
     for ax in report["outputs"]:
         L.append(f"| {ax} | {h['rms_before_um'][ax]:.4f} | {h['rms_after_um'][ax]:.4f} | "
-                 f"{h['rms_before_pct'][ax]:.3f} | {h['rms_after_pct'][ax]:.3f} | {100 * h['shrinkage'][ax]:.0f} % |")
+                 f"{h['rms_before_pct'][ax]:.3f} | {h['rms_after_pct'][ax]:.3f} | {100 * h['shrinkage'][ax]:.0f} % |"
+                 + (f" {h['excess_before_um'][ax]:.4f} | {h['excess_after_um'][ax]:.4f} | "
+                    f"{100 * h['excess_shrinkage'][ax]:.0f} % |" if excess else ""))
     o = h["overall"]
-    L.append(f"| all | {o['rms_before_um']:.4f} | {o['rms_after_um']:.4f} | | | {100 * o['shrinkage']:.0f} % |")
+    L.append(f"| all | {o['rms_before_um']:.4f} | {o['rms_after_um']:.4f} | | | {100 * o['shrinkage']:.0f} % |"
+             + (f" | | {100 * o['excess_shrinkage']:.0f} % |" if excess else ""))
+    if excess:
+        L += ["", "The excess is the RMS beyond the noise floor (" + ", ".join(
+            f"{k} {1000 * x:.1f} nm" for k, x in h["noise_floor_um"].items()) + "), sqrt(max(RMS² − noise², 0)): "
+            "the part of the gap a model can close; the RMS shrinkage of a gap near the noise floor is bounded "
+            "by the noise."]
     L += ["", f"Held out: {', '.join(h['records'])}.", "", "## Where: residual of the classical model", "",
           "RMS per transfer and segment class, in µm (and in noise floors).", ""]
     for key, cells in report["where"]["segments"].items():
@@ -180,15 +190,20 @@ def blind_markdown(b: BlindResult) -> str:
          f"- false alarms on no effect: {pct(s['false_alarms_on_none'], s['n_none'])}",
          f"- open-set effects given a known name: {pct(s['open_set_named_known'], s['n_open_set'])}"]
     hs = s["heldout_shrinkage"]
+    hx = s.get("heldout_excess_shrinkage") or {"median": None, "median_per_effect": {}}
     if hs["median"] is not None:
-        L.append(f"- held-out shrinkage on the axes of each hidden effect: median {100 * hs['median']:.0f} %, "
+        L.append(f"- held-out shrinkage on the axes of each hidden effect (RMS): median {100 * hs['median']:.0f} %, "
                  f"quartiles {100 * hs['quartiles'][0]:.0f}-{100 * hs['quartiles'][1]:.0f} %")
+    if hx["median"] is not None:
+        L.append(f"- the same of the RMS beyond the noise floor (the part of the gap a model can close): median "
+                 f"{100 * hx['median']:.0f} %, quartiles {100 * hx['quartiles'][0]:.0f}-"
+                 f"{100 * hx['quartiles'][1]:.0f} %")
     L += ["", "## Per effect", "", "| effect | trials | recall | precision | named where absent | held-out shrinkage "
-          "(median) |", "|---|---:|---:|---:|---:|---:|"]
+          "(median) | of the excess over the noise (median) |", "|---|---:|---:|---:|---:|---:|---:|"]
     for eff, v in s["per_effect"].items():
         med = hs["median_per_effect"].get(eff)
         L.append(f"| {eff} | {v['trials']} | {pct(v['recall'])} | {pct(v['precision'])} | {v['false_named']} | "
-                 f"{pct(med)} |")
+                 f"{pct(med)} | {pct(hx['median_per_effect'].get(eff))} |")
     L += ["", "## Confusion matrix of the trials with at most one hidden effect (rows: truth, columns: dominant "
           "verdict)", ""]
     cols = list(next(iter(s["confusion"].values())).keys())

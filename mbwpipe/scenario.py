@@ -35,7 +35,7 @@ from typing import Any, Literal, get_args
 
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .characterize import characterize
 from .errors import InputError
 from .formats.recording import Recording

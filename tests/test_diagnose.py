@@ -214,22 +214,26 @@ def test_mismatched_params():
         diagnose(rec, BoucWenParams(D=[[0.1]], A=[[0.03]], B=[[0.005]], Gamma=[[0.0]]))
 
 
-def _trial(seed, hidden, named, shrink=None):
+def _trial(seed, hidden, named, shrink=None, excess=None):
     effects = [{"type": t, "variant": "v", "axes": ["x"], "magnitude": {"m": m}} for t, m in hidden]
     lib = {t for t, _ in hidden} - {"play", "sensor"}
     verdict_effects = named or ["none"]
-    return {"seed": seed, "truth": {"effects": effects},
-            "verdict": {"effect": verdict_effects[0], "effects": verdict_effects, "axes": ["x"]},
-            "exact": set(named) - {"none", "unexplained"} == lib, "heldout_shrinkage": shrink or {}}
+    out = {"seed": seed, "truth": {"effects": effects},
+           "verdict": {"effect": verdict_effects[0], "effects": verdict_effects, "axes": ["x"]},
+           "exact": set(named) - {"none", "unexplained"} == lib, "heldout_shrinkage": shrink or {}}
+    if excess is not None:  # trials of files written before session 10 have no excess shrinkage
+        out["heldout_excess_shrinkage"] = excess
+    return out
 
 
 def test_score_by_hand():
     trials = [
         _trial(0, [], []),                                                       # none, right
         _trial(1, [], ["creep"]),                                                # a false alarm
-        _trial(2, [("creep", 0.01)], ["creep"], {"creep": 0.8}),                 # single, exact
+        _trial(2, [("creep", 0.01)], ["creep"], {"creep": 0.8}, {"creep": 0.95}),  # single, exact
         _trial(3, [("play", 0.2)], ["unexplained"], {"play": 0.0}),              # open set alone, exact
-        _trial(4, [("creep", 0.02), ("drift", 0.005)], ["creep"], {"creep": 0.6, "drift": 0.1}),  # drift missed
+        _trial(4, [("creep", 0.02), ("drift", 0.005)], ["creep"], {"creep": 0.6, "drift": 0.1},
+               {"creep": 0.75, "drift": 0.2}),                                    # drift missed
         _trial(5, [("asymmetry", 0.05), ("sensor", 0.03)], ["asymmetry", "dynamics"], {"asymmetry": 0.9}),
     ]
     s = score(trials)
@@ -245,6 +249,9 @@ def test_score_by_hand():
     hs = s["heldout_shrinkage"]
     assert sorted(hs["values"]) == [0.1, 0.6, 0.8, 0.9]  # library effects only
     assert hs["median_per_effect"]["creep"] == 0.7 and hs["median_per_effect"]["dynamics"] is None
+    hx = s["heldout_excess_shrinkage"]  # seed 5 has none: left out, not counted as 0
+    assert sorted(hx["values"]) == [0.2, 0.75, 0.95] and hx["median"] == 0.75
+    assert hx["median_per_effect"]["creep"] == 0.85 and hx["median_per_effect"]["asymmetry"] is None
     assert s["confusion"]["none"]["creep"] == 1 and s["confusion"]["play"]["unexplained"] == 1
     assert s["smallest_detected"]["creep"]["value"] == 0.01 and "drift" not in s["smallest_detected"]
 
@@ -297,6 +304,33 @@ def test_blind_on_the_command_line_is_byte_reproducible_and_reads_back(tmp_path)
     write_blind(tmp_path / "again.json", again)
     assert (tmp_path / "again.json").read_bytes() == (tmp_path / "b.json").read_bytes()
     assert read_blind(tmp_path / "b.json") == again
+
+
+def test_excess_over_the_noise_floor():
+    from mbwpipe.diagnose.heldout import excess_over_noise, shrinkage
+
+    # a gap of 0.024 um RMS over a 0.020 um noise floor, predicted perfectly (the RMS falls to the floor): the RMS
+    # shrinks by 17 %, the excess over the noise by 100 %
+    before, after, noise = np.array([0.024, 0.015]), np.array([0.020, 0.015]), np.array([0.020, 0.020])
+    eb, ea = excess_over_noise(before, noise), excess_over_noise(after, noise)
+    np.testing.assert_allclose(eb, [np.sqrt(0.024**2 - 0.020**2), 0.0])  # below the floor: no excess
+    np.testing.assert_allclose(ea, [0.0, 0.0])
+    assert shrinkage(after[0], before[0]) == pytest.approx(1 / 6)
+    assert shrinkage(ea[0], eb[0]) == 1.0 and shrinkage(ea[1], eb[1]) == 0.0  # nothing before: 0
+
+
+@SCENARIO4
+def test_heldout_excess_is_the_rms_beyond_the_noise_floor(scenario_chain):
+    h = scenario_chain(4).gap.heldout
+    for ax in h["rms_before_um"]:
+        for when in ("before", "after"):
+            rms, noise = h[f"rms_{when}_um"][ax], h["noise_floor_um"][ax]
+            assert h[f"excess_{when}_um"][ax] == pytest.approx(np.sqrt(max(rms**2 - noise**2, 0.0)))
+        if h["excess_before_um"][ax] > 0 and h["rms_after_um"][ax] <= h["rms_before_um"][ax]:
+            # the excess shrinks at least as much as the RMS (the noise is in both)
+            assert h["excess_shrinkage"][ax] >= h["shrinkage"][ax] - 1e-12
+    # creep on scenario 4's axes: most of the gap beyond the noise is closed
+    assert h["overall"]["excess_shrinkage"] > h["overall"]["shrinkage"] > 0.5
 
 
 @pytest.mark.slow

@@ -49,7 +49,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__, _threads
+from .. import _threads
+
+from .._version import __version__
 from ..errors import InputError
 from ..formats.gap import Gap
 from ..formats.params import ParamsFile

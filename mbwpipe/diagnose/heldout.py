@@ -113,7 +113,8 @@ def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], re
     Returns
     -------
     dict
-        RMS before and after per axis (µm, % of range), shrinkage, overall figures, held-out records.
+        RMS before and after per axis (µm, % of range), shrinkage, the noise floor, the excess over it
+        (:func:`excess_over_noise`) before and after and its shrinkage, overall figures, held-out records.
     """
     n = rec.n_outputs
     plain = problems[False]
@@ -135,6 +136,7 @@ def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], re
              for u, (q, _) in enumerate(units)]
     rb = np.sqrt(before / max(rows, 1)) * sigma
     ra = np.sqrt(after / max(rows, 1)) * sigma
+    eb, ea = excess_over_noise(rb, sigma), excess_over_noise(ra, sigma)
     rng = np.array([max(float(np.ptp(r.Y[:, i])) for r in records) for i in range(n)])
     overall_b = float(np.sqrt(np.mean(rb**2)))
     overall_a = float(np.sqrt(np.mean(ra**2)))
@@ -144,16 +146,58 @@ def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], re
         "rms_after_um": {o: float(v) for o, v in zip(rec.outputs, ra)},
         "rms_before_pct": {o: float(100 * v / g) for o, v, g in zip(rec.outputs, rb, rng)},
         "rms_after_pct": {o: float(100 * v / g) for o, v, g in zip(rec.outputs, ra, rng)},
-        "shrinkage": {o: float(1 - a / b) if b > 0 else 0.0 for o, a, b in zip(rec.outputs, ra, rb)},
+        "shrinkage": {o: shrinkage(a, b) for o, a, b in zip(rec.outputs, ra, rb)},
+        "noise_floor_um": {o: float(v) for o, v in zip(rec.outputs, sigma)},
+        "excess_before_um": {o: float(v) for o, v in zip(rec.outputs, eb)},
+        "excess_after_um": {o: float(v) for o, v in zip(rec.outputs, ea)},
+        "excess_shrinkage": {o: shrinkage(a, b) for o, a, b in zip(rec.outputs, ea, eb)},
         "overall": {"rms_before_um": overall_b, "rms_after_um": overall_a,
-                    "shrinkage": float(1 - overall_a / overall_b) if overall_b > 0 else 0.0},
+                    "shrinkage": shrinkage(overall_a, overall_b),
+                    "excess_shrinkage": shrinkage(float(np.sqrt(np.mean(ea**2))), float(np.sqrt(np.mean(eb**2))))},
         "note": "leave-one-record-out: each record predicted by the classical and the augmented model, the effects "
                 "chosen and both models refitted by nonlinear least squares without it; offsets (and drift terms "
-                "when drift is in the model) are fitted per record",
+                "when drift is in the model) are fitted per record; the excess is the RMS beyond the noise floor, "
+                "sqrt(max(RMS^2 - noise^2, 0)), the part of the gap a model can close",
     }
     if split_note:
         out["split"] = split_note
     return out
+
+
+def excess_over_noise(rms: FloatArray, noise: FloatArray) -> FloatArray:
+    """The part of an RMS error beyond the noise floor, ``sqrt(max(rms^2 - noise^2, 0))`` (same unit).
+
+    A model that predicts a record perfectly still leaves the sensor's noise: its RMS error is the noise floor,
+    its excess 0.  The RMS shrinkage 1 - after/before of a small gap is bounded by the noise (a gap of 0.024 µm
+    RMS over a 0.020 µm floor shrinks by at most 17 %); the excess shrinkage is not.
+
+    Parameters
+    ----------
+    rms : ndarray
+        RMS errors.
+    noise : ndarray
+        Noise floors, the same shape and unit.
+
+    Returns
+    -------
+    ndarray
+    """
+    return np.sqrt(np.maximum(np.asarray(rms) ** 2 - np.asarray(noise) ** 2, 0.0))
+
+
+def shrinkage(after: float, before: float) -> float:
+    """``1 - after / before``, and 0 when there is nothing before.
+
+    Parameters
+    ----------
+    after, before : float
+        Errors (RMS or excess), the same unit.
+
+    Returns
+    -------
+    float
+    """
+    return float(1 - after / before) if before > 0 else 0.0
 
 
 def augmented(design: Design, units: Sequence[Unit], params: BoucWenParams, rec: Recording,

@@ -6,11 +6,15 @@ Format ``mbwpipe.blind`` version 2 (written by :func:`mbwpipe.blind.blind`)::
       "format": "mbwpipe.blind", "version": 2, "mbwpipe_version": "...",
       "suite": "standard", "campaign": "compound", "seeds": [FIRST, LAST],
       "score": {"trials", "exact_set", "single_effect_exact", "compound_exact", "per_effect",
-                "false_alarms_on_none", "open_set_named_known", "heldout_shrinkage", "confusion",
-                "smallest_detected", ...},
+                "false_alarms_on_none", "open_set_named_known", "heldout_shrinkage",
+                "heldout_excess_shrinkage", "confusion", "smallest_detected", ...},
       "trials": [{"seed", "truth": {"effects": [{"type", "variant", "axes", "magnitude"}]},
-                  "verdict": {"effect", "effects", "axes"}, "exact", "heldout_shrinkage": {TYPE: value}}]
+                  "verdict": {"effect", "effects", "axes"}, "exact", "heldout_shrinkage": {TYPE: value},
+                  "heldout_excess_shrinkage": {TYPE: value}}]
     }
+
+``heldout_excess_shrinkage`` (the shrinkage of the RMS beyond the noise floor) is written since session 10;
+files without it read as before, their score without that summary.
 
 Fractions are in [0, 1] (None where nothing was counted).  The file holds
 no wall-clock time: the same trials give the same bytes.  Version 1 (one
@@ -25,7 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from .. import __version__
+from .._version import __version__
 from ._document import JsonFormat
 
 FORMAT_NAME = "mbwpipe.blind"

@@ -12,11 +12,13 @@ Format ``mbwpipe.gap`` version 2 (written by :func:`mbwpipe.diagnose.diagnose`):
                       "method"},
       "where": {"segments", "frequency_bands_hz", "band_rms_um", "rate_bins_v_per_s", "rate_rms_um",
                 "noise_floor_um"},
-      "heldout": {"rms_before_um", "rms_after_um", "shrinkage", "overall", "records", "note", ...},
+      "heldout": {"rms_before_um", "rms_after_um", "shrinkage", "overall", "records", "note",
+                  "noise_floor_um", "excess_before_um", "excess_after_um", "excess_shrinkage", ...},
       "method": {...}, "augmented": {"effects": [...], "note": ...}, "provenance": {...}
     }
 
-RMS in µm, rates in V/s, bands in Hz.  Readers accept versions up to
+RMS in µm, rates in V/s, bands in Hz.  The ``heldout`` excess figures (the RMS beyond the noise
+floor) are written since session 10 and optional for readers.  Readers accept versions up to
 ``FORMAT_VERSION`` and reject newer ones and files without the keys every
 version has.
 
@@ -30,7 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from .. import __version__
+from .._version import __version__
 from ._document import JsonFormat
 
 FORMAT_NAME = "mbwpipe.gap"

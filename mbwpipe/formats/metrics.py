@@ -24,7 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from .. import __version__
+from .._version import __version__
 from ._document import JsonFormat
 
 FORMAT_NAME = "mbwpipe.metrics"

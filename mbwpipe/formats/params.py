@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .. import __version__
+from .._version import __version__
 from .._io import read_json_document, to_json, write_bytes_atomic
 from ..errors import FormatError, InputError
 from ..model import BoucWenParams

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .. import __version__
+from .._version import __version__
 from .._io import atomic_output, check_version
 from .._arrays import column_ranges
 from ..errors import FormatError, InputError
