@@ -80,16 +80,16 @@ def run_trial(seed: int, suite: str = "standard", campaign: str = "single") -> d
     truth = sc.truth()
     verdict = gap.verdict
     hidden = {t for t in truth.types if t in LIBRARY}
-    shrink = {e["type"]: float(np.mean([gap.heldout["shrinkage"][a] for a in e["axes"]])) for e in truth.effects}
-    excess = {e["type"]: float(np.mean([gap.heldout["excess_shrinkage"][a] for a in e["axes"]]))
-              for e in truth.effects}
+    def on_axes(key: str) -> dict[str, float]:  # per hidden effect, the mean of a per-axis figure over its axes
+        return {e["type"]: float(np.mean([gap.heldout[key][a] for a in e["axes"]])) for e in truth.effects}
+
     return {
         "seed": seed,
         "truth": {"effects": [dict(e) for e in truth.effects]},
         "verdict": {"effect": verdict["effect"], "effects": verdict["effects"], "axes": verdict["axes"]},
         "exact": set(named_effects(verdict)) == hidden,
-        "heldout_shrinkage": shrink,
-        "heldout_excess_shrinkage": excess,
+        "heldout_shrinkage": on_axes("shrinkage"),
+        "heldout_excess_shrinkage": on_axes("excess_shrinkage"),
     }
 
 

@@ -290,9 +290,9 @@ def _profile_modes(fast: Sequence[tuple[Record, slice]], i: int) -> tuple[Mode, 
         # on first differences: the filters commute with them (the columns of the differenced signal are the
         # differenced columns), and the slow misfit of the other effects on the fast records, larger than a
         # mode's ringing, no longer pulls the profile to a low-frequency mode of small share
-        y = np.diff(r.Ymodel[s, i], prepend=r.Ymodel[s, i][:1])
-        res = np.diff(r.Y[s, i] - r.Ymodel[s, i], prepend=(r.Y[s, i] - r.Ymodel[s, i])[:1])
-        data.append((np.ascontiguousarray(y), np.array(res - res.mean()), float(np.median(np.diff(r.t[s])))))
+        ym, err = r.Ymodel[s, i], r.Y[s, i] - r.Ymodel[s, i]
+        y, res = np.diff(ym, prepend=ym[:1]), np.diff(err, prepend=err[:1])
+        data.append((y, res - res.mean(), float(np.median(np.diff(r.t[s])))))
     yty = sum(float(res @ res) for _, res, _ in data)
 
     def sse(modes: Sequence[Mode]) -> float:

@@ -69,6 +69,7 @@ class _Slot:
     core: bool  # it acts before or in the core (the amplifier): a column re-runs the core
     lower: float
     upper: float
+    absent: float | None = None  # the start when the table has none (<= 0) of a log-scaled value; None: upper
 
 
 def _slots(tables: Sequence[Mapping[str, Any]], rate_hz: float) -> list[_Slot]:
@@ -94,7 +95,10 @@ def _slots(tables: Sequence[Mapping[str, Any]], rate_hz: float) -> list[_Slot]:
                     if wk in tab:
                         out.append(_Slot(ti, wk, (a,), False, False, 0.0, 1.0))
             if "mode2_hz" in tab:  # the lag of the two-mode form (starting at the upper bound when the linear fit has none)
-                out.append(_Slot(ti, "amplifier_hz", (), True, True, *np.log(AMPLIFIER_HZ)))
+                # a lag the linear fit did not find starts at the highest mode frequency, where its sensitivity
+                # lives (at the upper bound of AMPLIFIER_HZ it has none: the refit could never find one)
+                lo, up = np.log(AMPLIFIER_HZ)
+                out.append(_Slot(ti, "amplifier_hz", (), True, True, float(lo), float(up), float(np.log(high))))
     return out
 
 
@@ -116,7 +120,6 @@ class Layout:
         self.tables = [copy.deepcopy(dict(t)) for t in tables if t["type"] != "drift"]
         self.mask = free_entries(*params.shape)
         self.n_theta = int(self.mask.sum())
-        self.rate_hz = rate_hz
         self.slots = _slots(self.tables, rate_hz)
 
     @property
@@ -141,9 +144,7 @@ class Layout:
         steps = [FD_RELATIVE * np.maximum(np.abs(theta), floor)]
         for s in self.slots:
             v = self._value(s)
-            # a lag the linear fit did not find starts at the highest mode frequency, where its sensitivity lives
-            # (at the upper bound of AMPLIFIER_HZ it has none: the refit could never find one)
-            absent = np.log(MODE_HIGH_FRACTION * self.rate_hz) if s.key == "amplifier_hz" else s.upper
+            absent = s.upper if s.absent is None else s.absent
             xv = (np.log(v) if v > 0 else absent) if s.log else v
             xv = float(np.clip(xv, s.lower, s.upper))
             x.append(np.array([xv]))
