@@ -349,10 +349,21 @@ class Problem:
         """The highest sample rate of the simulated records, Hz."""
         return max(r.rate_hz for r in self.records)
 
-    def _core(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], q: int
-              ) -> tuple[Any, FloatArray, FloatArray]:
+    def _effects(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], q: int,
+                 memo: dict[float, Any] | None) -> Any:
+        """The augmented model's effects at record ``q``'s rate; ``memo`` keeps them per rate for one
+        parameter vector (the effects are immutable: records of one rate share them)."""
+        rate = self.records[q].rate_hz
+        if memo is None:
+            return build_augmented(params, tables, sample_rate_hz=rate)
+        if rate not in memo:
+            memo[rate] = build_augmented(params, tables, sample_rate_hz=rate)
+        return memo[rate]
+
+    def _core(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], q: int,
+              memo: dict[float, Any] | None = None) -> tuple[Any, FloatArray, FloatArray]:
         r = self.records[q]
-        fx = build_augmented(params, tables, sample_rate_hz=r.rate_hz)
+        fx = self._effects(params, tables, q, memo)
         Uc = apply_inputs(fx, r.t, r.U, _RNG)
         variation = self._variation[q] if Uc is r.U else None
         if steps_exceed(params, Uc, self._step_caps[q], variation=variation):
@@ -375,7 +386,8 @@ class Problem:
 
     @_QUIET
     def simulate(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], q: int, *,
-                 core: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
+                 core: tuple[FloatArray, FloatArray] | None = None, memo: dict[float, Any] | None = None
+                 ) -> FloatArray:
         """Output of the augmented model on record ``q``'s simulated samples.
 
         Parameters
@@ -389,6 +401,9 @@ class Problem:
         core : (ndarray, ndarray), optional
             The voltages at the core and its output on this record, when only effects on the displacements
             changed since they were computed (the core is then not run again).
+        memo : dict, optional
+            The effects built for these parameters, per sample rate (filled here; share it between the records
+            of one parameter vector).
 
         Returns
         -------
@@ -396,9 +411,9 @@ class Problem:
             Displacements, µm.
         """
         if core is None:
-            fx, Uc, Yc = self._core(params, tables, q)
+            fx, Uc, Yc = self._core(params, tables, q, memo)
         else:
-            fx = build_augmented(params, tables, sample_rate_hz=self.records[q].rate_hz)
+            fx = self._effects(params, tables, q, memo)
             Uc, Yc = core
         return apply_outputs(fx, self.records[q].t, Uc, Yc, _RNG)
 
@@ -421,11 +436,12 @@ class Problem:
             Per unit its rows times outputs, row-major.
         """
         sims: dict[int, FloatArray] = {}
+        memo: dict[float, Any] = {}
         parts = []
         for u in units:
             q = self.units[u][0]
             if q not in sims:
-                sims[q] = self.simulate(params, tables, q)
+                sims[q] = self.simulate(params, tables, q, memo=memo)
             parts.append(self._scored(sims[q], u))
         return np.concatenate(parts)
 
@@ -472,7 +488,8 @@ class Problem:
         """
         params, tables = layout.unpack(x)
         records = sorted({self.units[u][0] for u in units})
-        cached = {q: self._core(params, tables, q) for q in records}
+        memo: dict[float, Any] = {}
+        cached = {q: self._core(params, tables, q, memo) for q in records}
 
         _, lb, ub, _ = layout.pack()
         # a step that would leave the bounds (the point may have reached one) goes the other way
@@ -483,7 +500,9 @@ class Problem:
             xc[c] += signed[c]
             p, tabs = layout.unpack(xc)
             reruns_core = c < layout.n_theta or layout.slots[c - layout.n_theta].core
-            sims = {q: self.simulate(p, tabs, q, core=None if reruns_core else cached[q][1:]) for q in records}
+            at: dict[float, Any] = {}
+            sims = {q: self.simulate(p, tabs, q, core=None if reruns_core else cached[q][1:], memo=at)
+                    for q in records}
             col = (np.concatenate([self._scored(sims[self.units[u][0]], u) for u in units]) - f0) / signed[c]
             # a step over the integration cap (the point at its edge): no information in that direction
             return col if np.all(np.isfinite(col)) else np.zeros_like(col)
