@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .effects import Effect, apply_chain, build_effects
+from .effects import Effect, apply_chain, build_effects, builds
 from .errors import InputError
 from .formats.rig import RigConfig
 from .model import BoucWenParams
@@ -43,6 +43,27 @@ def _below_nyquist(table: dict[str, Any], sample_rate_hz: float) -> dict[str, An
         if key in out:
             vals = np.atleast_1d(np.asarray(out[key], dtype=np.float64))
             out[key] = [0.0 if v >= nyquist else float(v) for v in vals]
+    return out
+
+
+def effect_positions(tables: Sequence[Mapping[str, Any]]) -> list[int | None]:
+    """Per table, the position of its effect in :func:`build_augmented`'s tuple (None: none is built).
+
+    Parameters
+    ----------
+    tables : sequence of mapping
+        An augmented file's ``effects`` tables.
+
+    Returns
+    -------
+    list of int or None
+    """
+    out: list[int | None] = []
+    built = 0
+    for table in tables:
+        keep = builds(table, PREDICTIVE)
+        out.append(built if keep else None)
+        built += keep
     return out
 
 

@@ -768,6 +768,23 @@ EFFECTS: dict[str, EffectFactory] = {"creep": make_creep, "dynamics": make_dynam
                                      "drift": make_drift, "play": make_play, "sensor": make_sensor}
 
 
+def builds(table: Mapping[str, Any], types: Sequence[str] | None = None) -> bool:
+    """Whether :func:`build_effects` builds an effect of ``table``: enabled and, with ``types``, of one of them.
+
+    Parameters
+    ----------
+    table : mapping
+        An ``[[effects]]`` table.
+    types : sequence of str, optional
+        The types built; default all.
+
+    Returns
+    -------
+    bool
+    """
+    return bool(table.get("enabled", True)) and (types is None or str(table.get("type")) in types)
+
+
 def build_effects(tables: Sequence[Mapping[str, Any]], config: RigConfig, *,
                   types: Sequence[str] | None = None) -> tuple[Effect, ...]:
     """The effects of ``[[effects]]`` tables, in order.
@@ -795,7 +812,7 @@ def build_effects(tables: Sequence[Mapping[str, Any]], config: RigConfig, *,
     out = []
     for table in tables:
         kind = str(table.get("type"))
-        if not table.get("enabled", True) or (types is not None and kind not in types):
+        if not builds(table, types):
             continue
         factory = EFFECTS.get(kind)
         if factory is None:

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._lsq import LSQResult, levenberg_marquardt, parallel_columns
-from ..augmented import build_augmented
+from ..augmented import build_augmented, effect_positions
 from ..effects import apply_inputs, apply_outputs
 from ..model import BoucWenParams, free_entries, integration_steps, simulate, steps_exceed
 from .candidates import DAMPING_RANGE, FD_FLOOR, MODE_HIGH_FRACTION, MODE_LOW_HZ, Unit, _nuisance
@@ -417,6 +417,56 @@ class Problem:
             Uc, Yc = core
         return apply_outputs(fx, self.records[q].t, Uc, Yc, _RNG)
 
+    @_QUIET
+    def chain(self, fx: Sequence[Any], q: int, Uc: FloatArray, Yc: FloatArray) -> list[FloatArray]:
+        """Record ``q``'s displacements after each effect on them: ``[Yc, after the first, ..., after all]``.
+
+        Parameters
+        ----------
+        fx : sequence of Effect
+            The effects (:func:`~mbwpipe.augmented.build_augmented`).
+        q : int
+            The record.
+        Uc : ndarray, shape (N, k)
+            The voltages at the core, V.
+        Yc : ndarray, shape (N, n)
+            The core's displacements, µm.
+
+        Returns
+        -------
+        list of ndarray
+            ``len(fx) + 1`` arrays, µm; the last is :meth:`simulate`'s output.
+        """
+        out = [Yc]
+        for effect in fx:
+            out.append(effect.apply(self.records[q].t, Uc, out[-1], _RNG))
+        return out
+
+    @_QUIET
+    def resume(self, fx: Sequence[Any], q: int, Uc: FloatArray, Y: FloatArray, start: int) -> FloatArray:
+        """The displacements of record ``q`` from ``Y``, the output of the effects before ``start`` (the chain
+        run from there: the effects before it unchanged, the same numbers as :meth:`simulate`).
+
+        Parameters
+        ----------
+        fx : sequence of Effect
+            The effects.
+        q : int
+            The record.
+        Uc : ndarray, shape (N, k)
+            The voltages at the core, V.
+        Y : ndarray, shape (N, n)
+            The displacements after ``fx[:start]``, µm.
+        start : int
+            The first effect to run.
+
+        Returns
+        -------
+        ndarray, shape (N, n)
+            µm.
+        """
+        return apply_outputs(fx[start:], self.records[q].t, Uc, Y, _RNG)
+
     def residual(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], units: Sequence[int]
                  ) -> FloatArray:
         """The stacked projected residual (measured minus model, in noise floors) of ``units``.
@@ -490,6 +540,10 @@ class Problem:
         records = sorted({self.units[u][0] for u in units})
         memo: dict[float, Any] = {}
         cached = {q: self._core(params, tables, q, memo) for q in records}
+        # per record the output after each effect: a column of an effect on the displacements re-runs the
+        # chain from that effect on (those before it are unchanged)
+        chains = {q: self.chain(cached[q][0], q, cached[q][1], cached[q][2]) for q in records}
+        positions = effect_positions(layout.tables)
 
         _, lb, ub, _ = layout.pack()
         # a step that would leave the bounds (the point may have reached one) goes the other way
@@ -499,10 +553,15 @@ class Problem:
             xc = x.copy()
             xc[c] += signed[c]
             p, tabs = layout.unpack(xc)
-            reruns_core = c < layout.n_theta or layout.slots[c - layout.n_theta].core
             at: dict[float, Any] = {}
-            sims = {q: self.simulate(p, tabs, q, core=None if reruns_core else cached[q][1:], memo=at)
-                    for q in records}
+            if c < layout.n_theta or layout.slots[c - layout.n_theta].core:
+                sims = {q: self.simulate(p, tabs, q, memo=at) for q in records}
+            else:
+                e = positions[layout.slots[c - layout.n_theta].table]
+                sims = {}
+                for q in records:
+                    start = len(chains[q]) - 1 if e is None else e  # an effect not built changes nothing
+                    sims[q] = self.resume(self._effects(p, tabs, q, at), q, cached[q][1], chains[q][start], start)
             col = (np.concatenate([self._scored(sims[self.units[u][0]], u) for u in units]) - f0) / signed[c]
             # a step over the integration cap (the point at its edge): no information in that direction
             return col if np.all(np.isfinite(col)) else np.zeros_like(col)
