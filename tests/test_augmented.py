@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mbwpipe import simulate
-from mbwpipe.augmented import PREDICTIVE, build_augmented, simulate_augmented
+from mbwpipe.augmented import PREDICTIVE, build_augmented, effect_positions, simulate_augmented
 from mbwpipe.effects import REFERENCE_V, apply_chain, build_effects
 from mbwpipe.errors import InputError
 from mbwpipe.formats.rig import load_rig
@@ -111,3 +111,14 @@ def test_a_mode_above_the_nyquist_frequency_of_a_record_is_left_out_there():
     t2 = np.arange(0, 0.1, 1e-4)  # 10 kHz: the mode acts
     U2 = 100 * np.sign(np.sin(2 * np.pi * 20 * t2))[:, None]
     assert np.abs(simulate_augmented(params, [table], t2, U2) - simulate(params, U2)).max() > 1e-3
+
+
+def test_effect_positions_follow_build_augmented(rig):
+    tables = [{"type": "drift"}, *rig.effects, {"type": "creep", "enabled": False}, {"type": "play"}]
+    pos = effect_positions(tables)
+    fx = build_augmented(rig.params, tables, sample_rate_hz=RATE_HZ)
+    assert len(pos) == len(tables) and sorted(p for p in pos if p is not None) == list(range(len(fx)))
+    for table, p in zip(tables, pos):
+        assert (p is None) == (table["type"] not in PREDICTIVE or not table.get("enabled", True))
+        if p is not None:
+            assert fx[p].name == table["type"]

@@ -121,3 +121,25 @@ def test_kept_jacobian_refit_never_raises_the_cost_and_keeps_its_budget(problem)
     # the held-out record is predicted close to its noise by the model fitted without it
     err = problem.unit_errors(fit.params, fit.tables, 2)
     assert err[0] / problem.rows[2].size < 3.0
+
+
+def test_jacobian_columns_resumed_from_an_effect_equal_the_full_chain(problem):
+    """An effect column re-runs the chain from its effect (those before it kept): the same numbers, to the bit,
+    as simulating the whole model again, and the same Jacobian column."""
+    layout = _start()
+    params, tables = layout.unpack(layout.pack()[0])
+    fx, Uc, Yc = problem._core(params, tables, 2)
+    chain = problem.chain(fx, 2, Uc, Yc)
+    assert len(chain) == len(fx) + 1
+    whole = problem.simulate(params, tables, 2)
+    for start in range(len(fx) + 1):
+        np.testing.assert_array_equal(problem.resume(fx, 2, Uc, chain[start], start), whole)
+    # a column of each effect (creep weight, even part) against the forward difference of the whole residual
+    x, _, _, steps = layout.pack()
+    units = list(range(len(problem.units)))
+    f0 = problem.residual(*layout.unpack(x), units)
+    J = problem.jacobian(layout, x, f0, steps, units)
+    for c in (layout.n_theta, layout.size - 1):
+        xc = x.copy()
+        xc[c] += steps[c]
+        np.testing.assert_array_equal(J[:, c], (problem.residual(*layout.unpack(xc), units) - f0) / steps[c])
