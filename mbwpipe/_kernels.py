@@ -853,12 +853,20 @@ def compensator_source(n: int, k: int) -> str:
         L += _command(n, j, "u", "g", ind)
     L.append(f"{ind}its = maxit if exact else 1")
     L.append(f"{ind}conv = not exact")
-    L.append(f"{ind}for fp in range(its):")
+    # the step is written once (it is most of the code: the compile time): each pass steps to the command;
+    # the exact loop then takes the next command from that state, and after convergence (or its cap) one last
+    # pass steps to the final command and stops
+    L.append(f"{ind}fp = 0")
+    L.append(f"{ind}last = not exact")
+    L.append(f"{ind}while True:")
     ind2 = ind + "    "
     L += _step_to_command(n, k, m, ind2)
-    L.append(f"{ind2}nit += 1")
-    L.append(f"{ind2}if not exact:")
+    L.append(f"{ind2}if last:")
+    L.append(f"{ind2}    if not exact:")
+    L.append(f"{ind2}        nit += 1")
     L.append(f"{ind2}    break")
+    L.append(f"{ind2}nit += 1")
+    L.append(f"{ind2}fp += 1")
     L.append(f"{ind2}sat = False")
     L.append(f"{ind2}diff = 0.0")
     for j in range(k):
@@ -867,10 +875,9 @@ def compensator_source(n: int, k: int) -> str:
         L.append(f"{ind2}u{j} = v{j}")
     L.append(f"{ind2}if diff <= tol:")
     L.append(f"{ind2}    conv = True")
-    L.append(f"{ind2}    break")
-    L.append(f"{ind}if exact:")
-    # the state that goes with the final command
-    L += _step_to_command(n, k, m, ind + "    ")
+    L.append(f"{ind2}    last = True")
+    L.append(f"{ind2}elif fp >= its:")
+    L.append(f"{ind2}    last = True")
     L.append(f"{ind}if sat:")
     L.append(f"{ind}    nsat += 1")
     L.append(f"{ind}if not conv:")
