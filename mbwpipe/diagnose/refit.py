@@ -386,8 +386,7 @@ class Problem:
 
     @_QUIET
     def simulate(self, params: BoucWenParams, tables: Sequence[Mapping[str, Any]], q: int, *,
-                 core: tuple[FloatArray, FloatArray] | None = None, memo: dict[float, Any] | None = None
-                 ) -> FloatArray:
+                 memo: dict[float, Any] | None = None) -> FloatArray:
         """Output of the augmented model on record ``q``'s simulated samples.
 
         Parameters
@@ -398,9 +397,6 @@ class Problem:
             The predictive effects.
         q : int
             The record.
-        core : (ndarray, ndarray), optional
-            The voltages at the core and its output on this record, when only effects on the displacements
-            changed since they were computed (the core is then not run again).
         memo : dict, optional
             The effects built for these parameters, per sample rate (filled here; share it between the records
             of one parameter vector).
@@ -410,11 +406,7 @@ class Problem:
         ndarray, shape (N, n)
             Displacements, µm.
         """
-        if core is None:
-            fx, Uc, Yc = self._core(params, tables, q, memo)
-        else:
-            fx = self._effects(params, tables, q, memo)
-            Uc, Yc = core
+        fx, Uc, Yc = self._core(params, tables, q, memo)
         return apply_outputs(fx, self.records[q].t, Uc, Yc, _RNG)
 
     @_QUIET
