@@ -900,6 +900,33 @@ def apply_outputs(effects: Sequence[Effect], t: FloatArray, U_core: FloatArray, 
     ndarray, shape (N, n)
         The displacements, µm.
     """
+    return output_stages(effects, t, U_core, Y, rng)[-1]
+
+
+def output_stages(effects: Sequence[Effect], t: FloatArray, U_core: FloatArray, Y: FloatArray,
+                  rng: np.random.Generator) -> list[FloatArray]:
+    """The displacements before and after each effect's :meth:`Effect.apply`, in order.
+
+    Parameters
+    ----------
+    effects : sequence of Effect
+        The effects.
+    t : ndarray, shape (N,)
+        Sample times, s.
+    U_core : ndarray, shape (N, k)
+        Voltages at the core, V.
+    Y : ndarray, shape (N, n)
+        The core's displacements, µm.
+    rng : numpy.random.Generator
+        Passed to every effect.
+
+    Returns
+    -------
+    list of ndarray
+        ``len(effects) + 1`` arrays of shape (N, n), µm: ``Y``, then the output after each effect (the last is
+        :func:`apply_outputs`'s).
+    """
+    out = [Y]
     for effect in effects:
-        Y = effect.apply(t, U_core, Y, rng)
-    return Y
+        out.append(effect.apply(t, U_core, out[-1], rng))
+    return out

@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from .._lsq import LSQResult, levenberg_marquardt, parallel_columns
 from ..augmented import build_augmented, effect_positions
-from ..effects import apply_inputs, apply_outputs
+from ..effects import apply_inputs, apply_outputs, output_stages
 from ..model import BoucWenParams, free_entries, integration_steps, simulate, steps_exceed
 from .candidates import DAMPING_RANGE, FD_FLOOR, MODE_HIGH_FRACTION, MODE_LOW_HZ, Unit, _nuisance
 from .records import FloatArray, Record, thin_slice
@@ -429,10 +429,7 @@ class Problem:
         list of ndarray
             ``len(fx) + 1`` arrays, µm; the last is :meth:`simulate`'s output.
         """
-        out = [Yc]
-        for effect in fx:
-            out.append(effect.apply(self.records[q].t, Uc, out[-1], _RNG))
-        return out
+        return output_stages(fx, self.records[q].t, Uc, Yc, _RNG)
 
     @_QUIET
     def resume(self, fx: Sequence[Any], q: int, Uc: FloatArray, Y: FloatArray, start: int) -> FloatArray:
