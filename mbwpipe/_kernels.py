@@ -71,6 +71,7 @@ EPS_SUBSTEP = 0.05
 TAYLOR_TOL = 1e-15
 MAX_DIM = 12
 MAX_SUBSTEPS = 1e6
+STREAM_EPS = 0.2  # the compensator's one-block steps go this far (fast scans: ~6 V per sample at 10 kHz)
 RUN_SWITCH = 32  # samples of one input moving after which a multi-input run hands over
 
 _lock = threading.Lock()
@@ -92,16 +93,16 @@ def _cache_root() -> Path:
 _NJIT: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy", "fastmath": {"contract"}}
 
 
-def _order_limits() -> list[float]:
+def _order_limits(eps_max: float = EPS_SUBSTEP) -> list[float]:
     """Largest ``ep`` for which p Taylor terms suffice, p = 1, 2, ...
 
-    With ``ep <= EPS_SUBSTEP`` the last order is never exceeded."""
+    With ``ep <= eps_max`` the last order is never exceeded."""
     out = []
     p = 1
     while True:
         lim = (TAYLOR_TOL * math.factorial(p + 1)) ** (1.0 / (p + 1))
         out.append(lim)
-        if lim >= EPS_SUBSTEP:
+        if lim >= eps_max:
             return out
         p += 1
 
@@ -382,7 +383,7 @@ def _general_digest() -> str:
 # --------------------------------------------------------------------------
 
 
-def _block(n: int, m: int, sign: str, src: str, dst: str, ind: str) -> list[str]:
+def _block(n: int, m: int, sign: str, src: str, dst: str, ind: str, eps_max: float = EPS_SUBSTEP) -> list[str]:
     """Lines of one exact affine step over the whole of dU (the fast path).
 
     Reads state ``{src}{i}``, signs ``{sign}{j}``, the step ``du{j}``, its
@@ -403,7 +404,7 @@ def _block(n: int, m: int, sign: str, src: str, dst: str, ind: str) -> list[str]
     # recursion is unrolled per order and rescaled so that each order costs
     # one chain of fused multiply-subtracts:
     # y_{p-1} = r/p!, y_l = r/(l+1)! - M y_{l+1}, dst = (src + r) - M y_1.
-    limits = _order_limits()
+    limits = _order_limits(eps_max)
     for p in range(1, len(limits) + 2):
         head = "if" if p == 1 else "elif"
         L.append(f"{head} eps <= {limits[p - 1]!r}:" if p <= len(limits) else "else:")
@@ -525,7 +526,7 @@ def _eps(n: int, m: int, ind: str) -> list[str]:
     return [f"{ind}eps = " + (f"max({', '.join(rows)})" if n > 1 else rows[0])]
 
 
-def _multi(n: int, k: int, m: int, ind: str) -> list[str]:
+def _multi(n: int, k: int, m: int, ind: str, eps_max: float = EPS_SUBSTEP) -> list[str]:
     """Lines of the multi-input fast path: the new state ``c{i}`` from one affine block, and ``rare``.
 
     ``rare`` is set when the block does not do the step: ``eps >
@@ -536,9 +537,9 @@ def _multi(n: int, k: int, m: int, ind: str) -> list[str]:
     for i in range(n):
         terms = " + ".join(f"A{i}_{j} * du{j}" for j in range(k))
         L.append(f"{ind}a{i} = {terms}")
-    L.extend(_block(n, m, "sg", "h", "c", ind))
+    L.extend(_block(n, m, "sg", "h", "c", ind, eps_max))
     cond = " or ".join(f"sg{j} * c{j} < 0.0" for j in range(m))
-    L.append(f"{ind}rare = eps > {EPS_SUBSTEP!r} or {cond}")
+    L.append(f"{ind}rare = eps > {eps_max!r} or {cond}")
     return L
 
 
@@ -554,7 +555,7 @@ def _rare(n: int, k: int, m: int, ind: str) -> list[str]:
     return L
 
 
-def _step(n: int, k: int, m: int, ind: str) -> list[str]:
+def _step(n: int, k: int, m: int, ind: str, eps_max: float = EPS_SUBSTEP) -> list[str]:
     """Lines of one sample step: reads ``du{j}`` (V), updates ``h{i}`` (µm) and ``sg{j}`` in place.
 
     The unrolled fast paths (:func:`_single`, :func:`_multi`), else the
@@ -573,7 +574,7 @@ def _step(n: int, k: int, m: int, ind: str) -> list[str]:
         L += _commit(n, k, m, ind + "    ")
         L += _resign(m, j, ind + "        ")
     L.append(f"{ind}else:")
-    L += _multi(n, k, m, ind + "    ")
+    L += _multi(n, k, m, ind + "    ", eps_max)
     L += _commit(n, k, m, ind + "    ")
     return L
 
@@ -607,7 +608,7 @@ def _header(n: int, k: int, what: str) -> list[str]:
         "import math",
         "import numpy as np",
         "from numba import njit",
-        "from mbwpipe._kernels import COMP_SIGNATURE, PATH_SIGNATURE, RUN_SIGNATURE",
+        "from mbwpipe._kernels import PATH_SIGNATURE, RUN_SIGNATURE",
         "from mbwpipe._kernels import general_step, step_kind, store_sample",
         "",
         "",
@@ -632,15 +633,15 @@ _IN2 = types.Array(types.float64, 2, "C", readonly=True)
 _IN1 = types.Array(types.float64, 1, "C", readonly=True)
 _OUT2 = types.Array(types.float64, 2, "C")
 PATH_SIGNATURE = types.int64(_IN2, _IN2, _IN2, _IN2, _IN2, _IN1, _OUT2, _OUT2)
-COMP_SIGNATURE = types.boolean(_IN2, _IN2, _IN2, _IN2, _IN2, _IN2, _IN1, _IN1, types.boolean, types.int64,
-                               types.float64, _OUT2, _OUT2, _OUT2, types.Array(types.int64, 1, "C"))
 # the run loops too: called with the literal 1 as first sample and with a variable, an open signature compiles
 # each of them twice (7 s of a 3x2 path kernel's 31 s)
 _OUT1 = types.Array(types.float64, 1, "C")
 RUN_SIGNATURE = types.int64(_IN2, _IN2, _IN2, _IN2, _IN2, _OUT2, _OUT2, _OUT1, _OUT1, types.int64)
+_INT1 = types.Array(types.int64, 1, "C", readonly=True)
+STREAM_SIGNATURE = types.boolean(_INT1, _IN1, _OUT1, _IN2, _OUT2, types.Array(types.int64, 1, "C"))
 _JIT_PATH = f"@njit(PATH_SIGNATURE, **{_NJIT!r})"
 _JIT_RUN = f"@njit(RUN_SIGNATURE, **{_NJIT!r})"
-_JIT_COMP = f"@njit(COMP_SIGNATURE, **{_NJIT!r})"
+_JIT_STREAM = f"@njit(STREAM_SIGNATURE, **{_NJIT!r})"
 
 
 def _run_loop(n: int, k: int, m: int, multi: bool) -> list[str]:
@@ -781,8 +782,12 @@ def _command(n: int, j: int, out: str, state: str, ind: str) -> list[str]:
     """Lines of command j, ``{out}{j} = clip(P_j . (r + {state}))`` (Eq. 17-18), flagging ``sat``."""
     var = f"{out}{j}"
     terms = " + ".join(f"P{j}_{i} * (r{i}_ + {state}{i})" for i in range(n))
-    return [f"{ind}{var} = {terms}",
-            f"{ind}if {var} > lim{j}:", f"{ind}    {var} = lim{j}", f"{ind}    sat = True",
+    return [f"{ind}{var} = {terms}", *_clip(var, j, ind)]
+
+
+def _clip(var: str, j: int, ind: str) -> list[str]:
+    """Lines clamping ``var`` to input j's limit, flagging ``sat``."""
+    return [f"{ind}if {var} > lim{j}:", f"{ind}    {var} = lim{j}", f"{ind}    sat = True",
             f"{ind}elif {var} < -lim{j}:", f"{ind}    {var} = -lim{j}", f"{ind}    sat = True"]
 
 
@@ -791,22 +796,57 @@ def _step_to_command(n: int, k: int, m: int, ind: str) -> list[str]:
     L = [f"{ind}h{i} = hs{i}" for i in range(n)]
     L += [f"{ind}sg{j} = ss{j}" for j in range(m)]
     L += [f"{ind}du{j} = u{j} - up{j}" for j in range(k)]
-    return L + _step(n, k, m, ind)
+    return L + _step(n, k, m, ind, STREAM_EPS)
 
 
-def compensator_source(n: int, k: int) -> str:
-    """Python source of the inverse-multiplicative compensator (Eq. 17-18) for n outputs, k inputs.
+def _newton(n: int, k: int, m: int, ind: str) -> list[str]:
+    """Lines of one Newton step on ``F(u) = u - P (r + h(u) - E(u))``: the new command ``v{j}`` (unclipped).
 
-    ``comp(P, D, A, B, G, R, lim, hinit, exact, maxit, tol, U, H, Y, stats)``:
-    for each sample q, causally, the command ``u = clip(P (r_q + h(u)))``
-    with ``P`` = D^-1 or D^+ (k x n), ``r_q`` the reference (µm) and ``h(u)``
-    the model state after moving from the previous command to ``u``.
-    ``exact``: the algebraic loop is solved by fixed-point iteration (start:
-    the state extrapolated from the last two samples) to ``tol`` V, at most
-    ``maxit`` times; otherwise ``u = clip(P (r_q + h_{q-1}))`` (previous-step
-    state) and the state advances with it.  Writes U (N, k) V, H (N, n) and
-    the model output Y (N, n) µm; stats = [saturated samples, unconverged
-    samples, total iterations].
+    The Jacobian of the step's end state ``h(1)`` in the command, to second order in the step: Eq. 4 in
+    one orthant is ``dh/ds = a - M h^`` with ``a = A du`` and ``M = B diag|du| + Gamma diag(du o sg)``, so
+    ``dh(1)/du = (I - M/2) K0 + O(|M|^2)`` with ``K0_ij = A_ij - B_ij sign(du_j) hm_j - Gamma_ij |hm_j|``
+    (j < m; A_ij alone for the inputs without a fed-back state) at the step's mid state ``hm``.  The
+    effects add ``dE_i/du_j = fx_i D_ij + fy_i (D - dh/du)_ij`` (slopes from the chain), so ``F' = I - P K``
+    with ``K = (1 + fy) dh/du - (fx + fy) D``; solved with :func:`mbwpipe._stream._solve`."""
+    L: list[str] = []
+    for j in range(m):
+        L.append(f"{ind}sd{j} = 1.0 if du{j} > 0.0 else (-1.0 if du{j} < 0.0 else 0.0)")
+        L.append(f"{ind}hm{j} = 0.5 * (hs{j} + h{j})")
+    for i in range(n):
+        for j in range(k):
+            L.append(f"{ind}K{i}_{j} = A{i}_{j}" + (f" - B{i}_{j} * sd{j} * hm{j} - G{i}_{j} * abs(hm{j})"
+                                                     if j < m else ""))
+    for i in range(n):
+        for j in range(k):
+            terms = " + ".join(f"(B{i}_{q} * abs(du{q}) + G{i}_{q} * sg{q} * du{q}) * K{q}_{j}" for q in range(m))
+            L.append(f"{ind}J{i}_{j} = K{i}_{j} - 0.5 * ({terms})")
+    for a in range(k):
+        for b in range(k):
+            terms = " + ".join(f"P{a}_{i} * ((1.0 + fy{i}) * J{i}_{b} - (fx{i} + fy{i}) * D{i}_{b})"
+                               for i in range(n))
+            L.append(f"{ind}xJ[{a}, {b}] = {1.0 if a == b else 0.0!r} - ({terms})")
+        L.append(f"{ind}xb[{a}] = u{a} - w{a}")
+    L.append(f"{ind}if _solve(xJ, xb, {k}):")
+    L += [f"{ind}    v{j} = u{j} - xb[{j}]" for j in range(k)]
+    L.append(f"{ind}else:")
+    L += [f"{ind}    v{j} = w{j}" for j in range(k)]
+    return L
+
+
+def stream_source(n: int, k: int) -> str:
+    """Python source of the streaming compensator for n outputs, k inputs (:mod:`mbwpipe._stream`).
+
+    ``comp(ci, cf, st, R, U, stats)``: for each reference sample, the pre-filtered reference r_s
+    (the dynamics inverse, :func:`mbwpipe._stream._prefilter`; nothing is due in the first ``preview``
+    samples: 0 V), then the command ``u = clip(P (r_s + h(u) - E(u)))`` (Eq. 17-18 with the effects E of
+    the augmented model, :func:`mbwpipe._stream._chain`), ``h(u)`` the model state after moving from the
+    previous command to ``u``.  ``exact``: the algebraic loop is solved by Newton's method (the Jacobian of
+    Eq. 4 at the state reached; a fixed-point step where Newton does not decrease the residual; start: the
+    state extrapolated from the last two samples) to ``tol`` V, at most ``maxit`` iterations; otherwise the
+    previous sample's state and effects are used (a unit delay).  Then the amplifiers' inverse, ``u_cmd =
+    (u - a u_prev) / (1 - a)``, clamped to the limits (the model then steps to what the clamped command
+    gives).  Every state is read from ``st`` and written back; ``stats`` (int64, 5) counts saturated
+    samples, those of them due to the amplifiers' bandwidth, unconverged samples, iterations, commands.
 
     Parameters
     ----------
@@ -819,58 +859,108 @@ def compensator_source(n: int, k: int) -> str:
         Module source defining ``comp``.
     """
     m = min(n, k)
-    L = _header(n, k, "compensator") + [
-        _JIT_COMP,
-        "def comp(P, D, A, B, G, R, lim, hinit, exact, maxit, tol, U, H, Y, stats):",
+    L = _header(n, k, "streaming compensator")
+    L[1] += f"; stream helpers: {_stream_digest()}"
+    L.insert(L.index("from numba import njit") + 1, "from mbwpipe._kernels import STREAM_SIGNATURE")
+    L.insert(L.index("from numba import njit") + 2, "from mbwpipe._stream import _chain, _creep_begin, _prefilter, _solve")
+    L.insert(L.index("from numba import njit") + 3, "from mbwpipe import _stream as S")
+    L += [
+        _JIT_STREAM,
+        "def comp(ci, cf, st, R, U, stats):",
         "    N = R.shape[0]",
         "    bad = False",
-        "    nsat = 0",
-        "    nbad = 0",
-        "    nit = 0",
+        f"    D = cf[ci[S.CF_D]:ci[S.CF_D] + {n * k}].reshape(({n}, {k}))",
+        f"    A = cf[ci[S.CF_A]:ci[S.CF_A] + {n * k}].reshape(({n}, {k}))",
+        f"    B = cf[ci[S.CF_B]:ci[S.CF_B] + {n * k}].reshape(({n}, {k}))",
+        f"    G = cf[ci[S.CF_G]:ci[S.CF_G] + {n * k}].reshape(({n}, {k}))",
+        "    exact = ci[S.CI_EXACT] != 0",
+        "    maxit = ci[S.CI_MAXIT]",
+        "    tol = cf[ci[S.CF_TOL]]",
+        "    effects = ci[S.CI_NST] > 0",
+        "    oh, osg, ouc, oE = ci[S.ST_H], ci[S.ST_SG], ci[S.ST_UC], ci[S.ST_E]",
+        "    nsat = 0", "    nbw = 0", "    nbad = 0", "    nit = 0", "    nout = 0",
     ]
     L += _constants(n, k, m)
     for j in range(k):
         for i in range(n):
-            L.append(f"    P{j}_{i} = P[{j}, {i}]")
-        L.append(f"    lim{j} = lim[{j}]")
-        L.append(f"    up{j} = 0.0")
+            L.append(f"    P{j}_{i} = cf[ci[S.CF_P] + {j * n + i}]")
+        L.append(f"    lim{j} = cf[ci[S.CF_LIM] + {j}]")
+        L.append(f"    am{j} = cf[ci[S.CF_AMP] + {j}]")
+        L.append(f"    up{j} = st[ouc + {j}]")
+        L.append(f"    upp{j} = st[ouc + {k + j}]")
+        L.append(f"    uppp{j} = st[ouc + {2 * k + j}]")
     for i in range(n):
-        L.append(f"    h{i} = hinit[{i}]")
-        L.append(f"    hp{i} = hinit[{i}]")
-    L += _signs(m)
+        L.append(f"    h{i} = st[oh + {i}]")
+        L.append(f"    E{i} = st[oE + {i}]")
+        L.append(f"    fx{i} = 0.0")
+        L.append(f"    fy{i} = 0.0")
+    L += [f"    sg{j} = st[osg + {j}]" for j in range(m)]
     L += _work(n, k, m)
+    # the helpers' scratch (offsets as mbwpipe._stream.scratch): creep sums, u, h, x, y, E, slopes
+    L += [f"    rs = np.empty({n})", f"    xJ = np.empty(({k}, {k}))", f"    xb = np.empty({k})",
+          f"    wo = {n} * max(ci[S.CI_NST], 1)", f"    wk = np.empty(wo + {k + 7 * n})"]
     L.append("    for q in range(N):")
     ind = "        "
+    L.append(f"{ind}if not _prefilter(ci, cf, st, R[q], rs):")
+    L += [f"{ind}    U[q, {j}] = 0.0" for j in range(k)]
+    L.append(f"{ind}    continue")
+    L.append(f"{ind}if effects:")
+    L.append(f"{ind}    _creep_begin(ci, cf, st, wk)")
     for j in range(m):
         L.append(f"{ind}ss{j} = sg{j}")
     for i in range(n):
         L.append(f"{ind}hs{i} = h{i}")
-        L.append(f"{ind}r{i}_ = R[q, {i}]")
-        # extrapolated state: a first guess of h(u) for the fixed point
-        L.append(f"{ind}g{i} = 2.0 * h{i} - hp{i} if exact else h{i}")
+        L.append(f"{ind}r{i}_ = rs[{i}]")
+        L.append(f"{ind}g{i} = h{i} - E{i}")
     L.append(f"{ind}sat = False")
+    # first guess: the command extrapolated from the last two (exact), or the unit delay's command
     for j in range(k):
         L += _command(n, j, "u", "g", ind)
-    L.append(f"{ind}its = maxit if exact else 1")
-    L.append(f"{ind}conv = not exact")
-    # the step is written once (it is most of the code: the compile time): each pass steps to the command;
-    # the exact loop then takes the next command from that state, and after convergence (or its cap) one last
-    # pass steps to the final command and stops
-    L.append(f"{ind}fp = 0")
-    L.append(f"{ind}last = not exact")
+        L.append(f"{ind}if exact:")
+        L.append(f"{ind}    u{j} = 3.0 * (up{j} - upp{j}) + uppp{j}")
+        L += _clip(f"u{j}", j, ind + "    ")
+    L += [f"{ind}its = maxit if exact else 1", f"{ind}conv = not exact", f"{ind}last = not exact",
+          f"{ind}fp = 0", f"{ind}bw = False", f"{ind}res0 = 1e300"]
     L.append(f"{ind}while True:")
     ind2 = ind + "    "
     L += _step_to_command(n, k, m, ind2)
+    L.append(f"{ind2}if effects:")
+    L += [f"{ind2}    wk[wo + {j}] = u{j}" for j in range(k)]
+    L += [f"{ind2}    wk[wo + {k + i}] = h{i}" for i in range(n)]
+    L.append(f"{ind2}    _chain(ci, cf, st, wk, False)")
+    for i in range(n):
+        L += [f"{ind2}    E{i} = wk[wo + {k + 4 * n + i}]", f"{ind2}    fx{i} = wk[wo + {k + 5 * n + i}]",
+              f"{ind2}    fy{i} = wk[wo + {k + 6 * n + i}]"]
     L.append(f"{ind2}if last:")
-    L.append(f"{ind2}    if not exact:")
-    L.append(f"{ind2}        nit += 1")
-    L.append(f"{ind2}    break")
-    L.append(f"{ind2}nit += 1")
-    L.append(f"{ind2}fp += 1")
+    ind3 = ind2 + "    "
+    # the amplifiers' inverse: the command that brings the core to u (clamped: the core gets less)
+    L.append(f"{ind3}clamped = False")
+    for j in range(k):
+        L.append(f"{ind3}c{j} = (u{j} - am{j} * up{j}) / (1.0 - am{j})")
+        L.append(f"{ind3}if c{j} > lim{j} or c{j} < -lim{j}:")
+        L.append(f"{ind3}    c{j} = lim{j} if c{j} > lim{j} else -lim{j}")
+        L.append(f"{ind3}    u{j} = am{j} * up{j} + (1.0 - am{j}) * c{j}")
+        L.append(f"{ind3}    clamped = True")
+    L.append(f"{ind3}if clamped and not bw:")
+    L.append(f"{ind3}    bw = True")
+    L.append(f"{ind3}    continue")
+    L.append(f"{ind3}break")
+    L += [f"{ind2}nit += 1", f"{ind2}fp += 1"]
+    # the fixed-point image w = P (r + h - E) and its residual
+    L.append(f"{ind2}res = 0.0")
+    for j in range(k):
+        terms = " + ".join(f"P{j}_{i} * (r{i}_ + h{i} - E{i})" for i in range(n))
+        L.append(f"{ind2}w{j} = {terms}")
+        L.append(f"{ind2}res = max(res, abs(w{j} - u{j}))")
+    L.append(f"{ind2}if res < res0:")
+    L += _newton(n, k, m, ind2 + "    ")
+    L.append(f"{ind2}else:")
+    L += [f"{ind2}    v{j} = w{j}" for j in range(k)]
+    L.append(f"{ind2}res0 = res")
     L.append(f"{ind2}sat = False")
     L.append(f"{ind2}diff = 0.0")
     for j in range(k):
-        L += _command(n, j, "v", "h", ind2)
+        L += _clip(f"v{j}", j, ind2)
         L.append(f"{ind2}diff = max(diff, abs(v{j} - u{j}))")
         L.append(f"{ind2}u{j} = v{j}")
     L.append(f"{ind2}if diff <= tol:")
@@ -878,26 +968,50 @@ def compensator_source(n: int, k: int) -> str:
     L.append(f"{ind2}    last = True")
     L.append(f"{ind2}elif fp >= its:")
     L.append(f"{ind2}    last = True")
-    L.append(f"{ind}if sat:")
+    L.append(f"{ind}if not exact:")
+    L.append(f"{ind}    nit += 1")
+    L.append(f"{ind}if sat or bw:")
     L.append(f"{ind}    nsat += 1")
+    L.append(f"{ind}if bw and not sat:")
+    L.append(f"{ind}    nbw += 1")
     L.append(f"{ind}if not conv:")
     L.append(f"{ind}    nbad += 1")
+    L.append(f"{ind}nout += 1")
     for j in range(k):
-        L.append(f"{ind}U[q, {j}] = u{j}")
+        L.append(f"{ind}U[q, {j}] = c{j}")
+        L.append(f"{ind}uppp{j} = upp{j}")
+        L.append(f"{ind}upp{j} = up{j}")
         L.append(f"{ind}up{j} = u{j}")
+    L.append(f"{ind}if effects:")
+    L += [f"{ind}    wk[wo + {j}] = u{j}" for j in range(k)]
+    L += [f"{ind}    wk[wo + {k + i}] = h{i}" for i in range(n)]
+    L.append(f"{ind}    _chain(ci, cf, st, wk, True)")
+    # the state back into st
+    for j in range(k):
+        L.append(f"    st[ouc + {j}] = up{j}")
+        L.append(f"    st[ouc + {k + j}] = upp{j}")
+        L.append(f"    st[ouc + {2 * k + j}] = uppp{j}")
     for i in range(n):
-        L.append(f"{ind}hp{i} = hs{i}")
-        L.append(f"{ind}H[q, {i}] = h{i}")
-        terms = " + ".join(f"D{i}_{j} * u{j}" for j in range(k))
-        L.append(f"{ind}Y[q, {i}] = {terms} - h{i}")
-    L.append("    stats[0] = nsat")
-    L.append("    stats[1] = nbad")
-    L.append("    stats[2] = nit")
-    L.append("    return not bad")
+        L += [f"    st[oh + {i}] = h{i}", f"    st[oE + {i}] = E{i}"]
+    L += [f"    st[osg + {j}] = sg{j}" for j in range(m)]
+    L += ["    stats[0] += nsat", "    stats[1] += nbw", "    stats[2] += nbad", "    stats[3] += nit",
+          "    stats[4] += nout", "    return not bad"]
     return "\n".join(L) + "\n"
 
 
-_SOURCES = {"path": kernel_source, "comp": compensator_source}
+@functools.cache
+def _stream_digest() -> str:
+    """Digest of the stream helpers' source (linked into every cached streaming kernel)."""
+    import inspect
+
+    from . import _stream
+
+    funcs = (_stream._chain, _stream._creep_begin, _stream._prefilter, _stream._solve)
+    src = "".join(inspect.getsource(f.py_func) for f in funcs)
+    return hashlib.sha256(src.encode()).hexdigest()[:12]
+
+
+_SOURCES = {"path": kernel_source, "comp": stream_source}
 _modules_by_kind: dict[tuple[str, int, int], ModuleType] = {}
 
 
@@ -1006,8 +1120,9 @@ def path_kernel(n: int, k: int):
     return _kernel("path", n, k).path
 
 
-def compensator_kernel(n: int, k: int):
-    """The compiled compensator ``comp(...)`` for shape (n, k); see :func:`compensator_source`.
+def stream_kernel(n: int, k: int):
+    """The compiled streaming compensator ``comp(ci, cf, st, R, U, stats)`` for shape (n, k); see
+    :func:`stream_source` and :mod:`mbwpipe._stream` for its arrays.
 
     Parameters
     ----------

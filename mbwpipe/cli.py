@@ -304,14 +304,20 @@ def compensate(
     params_file: Annotated[Path, typer.Argument(metavar="PARAMS", help="Parameter file (.json) from identify.")],
     reference: Annotated[
         list[str] | None,
-        typer.Option("--reference", "-r", help="paper (triangles + lissajous), triangles, lissajous, or a CSV "
-                     "file (t, y_<output> in µm). Repeatable."),
+        typer.Option("--reference", "-r", help="paper (triangles + lissajous), triangles, lissajous, fast (100 Hz "
+                     "Lissajous, 25 Hz raster line), or a CSV file (t, y_<output> in µm). Repeatable."),
     ] = None,
     output: Annotated[Path | None, typer.Option("--output", "-o", help="Run log to write (.mcap).")] = None,
     export: Annotated[
         Path | None, typer.Option("--export", help="Write the commands for a real rig instead (.csv or .mcap); "
                                   "nothing is simulated.")
     ] = None,
+    export_c: Annotated[
+        Path | None, typer.Option("--export-c", help="Write the compensator as C99 source for a real-time target "
+                                  "(DIR/mbw_compensator.h, .c); no reference is used.")
+    ] = None,
+    sample_rate: Annotated[float | None, typer.Option("--sample-rate", help="Sample rate of the C export, Hz "
+                                                      "(default: the rig's).")] = None,
     rig: Annotated[str, typer.Option("--rig", help="Rig to drive (TOML or built-in name).")] = "pt230_94",
     compensator: Annotated[CompensatorName, typer.Option("--compensator", help="bouc-wen (Eq. 17-18), augmented (with "
                                                      "the effects of a diagnosed parameter file), linear or "
@@ -343,8 +349,13 @@ def compensate(
     from .formats.rig import DEFAULT_LIMIT_V, DEFAULT_SAMPLE_RATE_HZ, load_rig
     from .references import BUILTIN, resolve
 
-    if (output is None) == (export is None):
-        raise InputError("give exactly one of --output RUN.mcap (simulate on a rig) or --export CMD.csv|.mcap")
+    if sum(x is not None for x in (output, export, export_c)) != 1:
+        raise InputError("give exactly one of --output RUN.mcap (simulate on a rig), --export CMD.csv|.mcap "
+                         "(commands for a reference) or --export-c DIR (the compensator as C)")
+    if export_c is not None:
+        _export_c(params_file, export_c, compensator=compensator, loop=loop, pinv=pinv, limit=limit, rig=rig,
+                  sample_rate=sample_rate, reference=reference)
+        return
     target = output if output is not None else export
     assert target is not None
     items = reference or ["paper"]
@@ -384,6 +395,44 @@ def compensate(
     _write_with_rrd(output, rrd, run)
     n_sat = sum(int(e.info.get("n_saturated", 0)) for e in run.experiments)
     typer.echo(f"{output}: {len(run.experiments)} runs, {n_sat} saturated samples")
+
+
+def _export_c(params_file: Path, directory: Path, *, compensator: str, loop: str, pinv: bool, limit: float | None,
+              rig: str, sample_rate: float | None, reference: list[str] | None) -> None:
+    """``compensate --export-c``: the streaming compensator of a parameter file as C99 source."""
+    from ._io import file_provenance
+    from .compensate import CompensateOptions, classical_if_no_effects, inverse_gain, _limits
+    from .formats.csource import write_c
+    from .formats.params import read_params_file
+    from .formats.rig import load_rig
+    from .streaming import build_layout
+
+    if reference:
+        raise InputError("--export-c writes the compensator itself; it takes no --reference")
+    if compensator not in ("bouc-wen", "augmented"):
+        raise InputError(f"--export-c exports the bouc-wen or augmented compensator, not {compensator!r}")
+    if directory.exists() and not directory.is_dir():
+        raise InputError(f"--export-c needs a directory; {directory} is a file")
+    doc = read_params_file(params_file)
+    comp, note = classical_if_no_effects(compensator, doc.effects, doc.provenance.get("stage"))
+    if note:
+        typer.echo(f"mbwpipe compensate: note: {params_file.name} {note}", err=True)
+    if comp == "augmented" and not doc.effects:
+        raise InputError("the augmented compensator needs a parameter file with effects (from mbwpipe diagnose)")
+    config = load_rig(rig) if sample_rate is None or limit is None else None
+    rate = sample_rate if sample_rate is not None else config.sample_rate_hz  # type: ignore[union-attr]
+    lim = limit if limit is not None else tuple(config.limit_v)  # type: ignore[union-attr]
+    opts = CompensateOptions(compensator=comp, loop=loop, limit_v=lim, pinv=pinv)
+    params = doc.params
+    layout = build_layout(params, doc.effects if comp == "augmented" else (), sample_rate_hz=float(rate),
+                          P=inverse_gain(params.D, pinv=pinv), limit_v=_limits(opts, params.n_inputs),
+                          exact=loop == "exact", max_iter=opts.max_iter, tol_v=opts.tol_v)
+    prov = {"parameters": params_file.name, "parameters sha256": file_provenance(params=params_file)["params_sha256"],
+            "compensator": comp, "loop": loop, "sample rate (Hz)": f"{float(rate):g}",
+            "limits (V)": ", ".join(f"{v:g}" for v in _limits(opts, params.n_inputs))}
+    header, source = write_c(layout, directory, inputs=params.inputs, outputs=params.outputs, provenance=prov)
+    typer.echo(f"{directory}: {header.name}, {source.name} ({comp}, {params.n_outputs}x{params.n_inputs}, "
+               f"{float(rate):g} Hz, preview {layout.preview} samples)")
 
 
 @app.command()

@@ -33,7 +33,6 @@ from typing import Any, Literal, get_args
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._kernels import compensator_kernel
 from .errors import InputError
 from .formats.rig import DEFAULT_LIMIT_V
 from .model import BoucWenParams, simulate
@@ -202,19 +201,6 @@ def _limits(opts: CompensateOptions, k: int) -> FloatArray:
     return lim
 
 
-def _run_kernel(params: BoucWenParams, P: FloatArray, R: FloatArray, lim: FloatArray, exact: bool,
-                opts: CompensateOptions) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
-    N, n, k = R.shape[0], params.n_outputs, params.n_inputs
-    U = np.empty((N, k))
-    H = np.empty((N, n))
-    Y = np.empty((N, n))
-    stats = np.zeros(3, dtype=np.int64)
-    kernel = compensator_kernel(n, k)
-    kernel(np.ascontiguousarray(P), params.D, params.A, params.B, params.Gamma, R, lim, np.zeros(n),
-           exact, int(opts.max_iter), float(opts.tol_v), U, H, Y, stats)
-    return U, Y, stats
-
-
 def feedforward(params: BoucWenParams, t: ArrayLike, R: ArrayLike, options: CompensateOptions | None = None) -> Command:
     """Commands ``U`` (N, k) V that make the model follow ``R`` (N, n) µm (Eq. 17-18).
 
@@ -260,10 +246,13 @@ def _feedforward(params: BoucWenParams, t: ArrayLike, R: ArrayLike, opts: Compen
     if opts.compensator == "augmented":
         return _feedforward_augmented(params, t_arr, Ra, opts)
     if opts.compensator == "bouc-wen":
-        P = inverse_gain(params.D, pinv=opts.pinv)
-        U, Y, stats = _run_kernel(params, P, Ra, lim, opts.loop == "exact", opts)
+        from .streaming import stream_command
+
+        U, counts, _layout = stream_command(params, (), t_arr, Ra, opts)
+        Y = simulate(params, U)
         info |= {"loop": opts.loop, "tol_v": opts.tol_v, "inverse": "D^-1" if n == k and not opts.pinv else "D^+"}
-        n_sat, n_bad, iters = int(stats[0]), int(stats[1]), float(stats[2]) / max(Ra.shape[0], 1)
+        n_sat, n_bad = counts["saturated"], counts["unconverged"]
+        iters = counts["iterations"] / max(Ra.shape[0], 1)
     else:
         if opts.compensator == "inverse-d":
             P = inverse_gain(params.D, pinv=opts.pinv)
@@ -288,43 +277,27 @@ def _feedforward(params: BoucWenParams, t: ArrayLike, R: ArrayLike, opts: Compen
                    mean_iterations=iters, info=info)
 
 
-def _feedforward_augmented(params: BoucWenParams, t: FloatArray, R: FloatArray, opts: CompensateOptions,
-                           *, max_outer: int = 30, tol_um: float = 1e-9) -> Command:
+def _feedforward_augmented(params: BoucWenParams, t: FloatArray, R: FloatArray, opts: CompensateOptions) -> Command:
     """The inverse-multiplicative compensator of the augmented model (Bouc-Wen core + diagnosed effects).
 
-    The effects (creep, asymmetry) are causal functions of the command, so
-    the augmented equation y_ref = D U - H(U) + E(U) is solved by iterating
-    on the whole trajectory: U = compensate(y_ref - E(U)) with the Bouc-Wen
-    compensator, E from the previous iterate.  E at sample q depends on
-    commands up to q only, so the fixed point is the causal, sample-by-sample
-    solution a real-time board would compute with the effects' filter
-    states; the iteration stops when the corrected reference moves by less
-    than ``tol_um``.  Dynamics (the bending mode) are not inverted: below
-    1 % of the mode frequency, as in the paper's references, they are
-    negligible.  Drift is not predictable and is not compensated.
+    The streaming engine (:mod:`mbwpipe.streaming`) run over the whole reference: the dynamics (bending modes,
+    amplifiers' lag) inverted with a preview of a few samples, the creep and asymmetry inside the algebraic
+    loop of Eq. 17 at every sample.  Drift is not predictable and is not compensated.
     """
     from .augmented import simulate_augmented
+    from .streaming import stream_command
 
     if not opts.effects:
         raise InputError("the augmented compensator needs a parameter file with effects (from mbwpipe diagnose)")
-    invertible = tuple(e for e in opts.effects if e.get("type") in ("creep", "asymmetry"))
-    base = CompensateOptions(**{**opts.__dict__, "compensator": "bouc-wen", "effects": ()})
-    R_eff = R.copy()
-    cmd = feedforward(params, t, R_eff, base)
-    outer = 0
-    for outer in range(1, max_outer + 1):
-        Y_aug = simulate_augmented(params, invertible, t, cmd.U)
-        R_new = R - (Y_aug - cmd.Y_model)
-        step = float(np.max(np.abs(R_new - R_eff)))
-        R_eff = R_new
-        cmd = feedforward(params, t, R_eff, base)
-        if step <= tol_um:
-            break
-    Y = simulate_augmented(params, invertible, t, cmd.U)
-    info = cmd.info | {"compensator": "augmented", "effects": [e["type"] for e in invertible],
-                       "outer_iterations": outer}
-    return Command(t=t, R=R, U=cmd.U, Y_model=Y, n_saturated=cmd.n_saturated, n_unconverged=cmd.n_unconverged,
-                   mean_iterations=cmd.mean_iterations, info=info)
+    U, counts, layout = stream_command(params, opts.effects, t, R, opts)
+    Y = simulate_augmented(params, opts.effects, t, U)
+    n, k = params.shape
+    info = {"compensator": "augmented", "limit_v": _limits(opts, k).tolist(), "loop": opts.loop, "tol_v": opts.tol_v,
+            "inverse": "D^-1" if n == k and not opts.pinv else "D^+", "effects": layout["inverted"],
+            "preview_samples": layout["preview_samples"], "dynamics_inverse": layout["dynamics_inverse"],
+            "n_bandwidth_saturated": counts["bandwidth"]}
+    return Command(t=t, R=R, U=U, Y_model=Y, n_saturated=counts["saturated"], n_unconverged=counts["unconverged"],
+                   mean_iterations=counts["iterations"] / max(R.shape[0], 1), info=info)
 
 
 def loop_closure_cost(params: BoucWenParams, t: ArrayLike, R: ArrayLike, options: CompensateOptions) -> dict[str, float]:
@@ -490,3 +463,11 @@ def command_recording(params: BoucWenParams, name: str, cmd: Command, provenance
     exp = Experiment(name, cmd.t, cmd.U, cmd.Y_model, kind="command", R=cmd.R,
                      info=cmd.info | {"n_saturated": cmd.n_saturated, "y": "model prediction"})
     return Recording(params.inputs, params.outputs, (exp,), source="command", provenance=provenance)
+
+
+def __getattr__(name: str) -> Any:
+    if name == "Streaming":  # mbwpipe.compensate.Streaming (its module imports this one)
+        from .streaming import Streaming
+
+        return Streaming
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

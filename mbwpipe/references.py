@@ -8,6 +8,15 @@
 - ``lissajous``: x_ref = 20 sin(2 pi 0.4 t), y_ref = 20 sin(2 pi 0.3 t) µm
   on the first two outputs (the others at 0), 10 s, one full figure
   (Fig. 10); for a one-output system the 0.4 Hz sine alone.
+- ``fast``: scan rates, where the bending mode and the amplifier matter as much as the hysteresis (beyond
+  the paper): ``lissajous_fast``, x = 15 sin(2 pi 100 t), y = 15 sin(2 pi 75 t) µm for 0.4 s (ten
+  figures), and ``raster_fast``, a 25 Hz raster line: x a triangle of ±15 µm through its harmonics 1, 3
+  and 5 (up to 125 Hz; the sharp turns of a true triangle would ask for unbounded bandwidth), y advancing
+  from 0 to 15 µm over the 0.4 s (ten lines).  Both start and end at rest: the amplitude rises as sin^2
+  over the first 40 ms (one Lissajous figure) and falls so over the last, so that the reference's velocity
+  and acceleration are 0 at both ends (a velocity step would ring the bending mode whatever the
+  compensator).  For systems without x,
+  y outputs the amplitudes are 15/20 of the triangles' (:func:`triangle_amplitudes`).
 - a CSV file (:mod:`mbwpipe.formats.reference`).
 
 Every reference starts at its value at t = 0 (0 µm for the built-ins).
@@ -28,7 +37,10 @@ from .protocols import sine, triangle
 
 FloatArray = NDArray[np.float64]
 PAPER_AMPLITUDES_UM = {"x": 20.0, "y": 20.0, "z": 3.0}  # Sec. VI-C
-BUILTIN = ("triangles", "lissajous", "paper")
+BUILTIN = ("triangles", "lissajous", "paper", "fast")
+FAST_AMPLITUDE_UM = 15.0  # the fast references' peak on x and y (the paper's scans use 20 µm at 0.4 Hz)
+FAST_DURATION_S = 0.4
+FAST_RAMP_S = 0.04  # the fast references' amplitude rises as sin^2 over this time
 
 
 @dataclass(frozen=True)
@@ -157,8 +169,48 @@ def lissajous(params: BoucWenParams, *, rate_hz: float = 1e4, amplitude_um: floa
     return Reference("lissajous", t, R, f"Lissajous {amplitude_um:g} µm at 0.4 / 0.3 Hz")
 
 
+def fast(params: BoucWenParams, *, rate_hz: float = 1e4, duration_s: float = FAST_DURATION_S) -> list[Reference]:
+    """The scan-rate references: a 100/75 Hz Lissajous and a 25 Hz raster line (see the module's docstring).
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The model (output names; amplitudes for systems other than x, y, z).
+    rate_hz : float
+        Sample rate, Hz.
+    duration_s : float
+        Length of each, s.
+
+    Returns
+    -------
+    list of Reference
+        ``lissajous_fast`` and ``raster_fast``.
+    """
+    t = _time(duration_s, rate_hz)
+    # from rest to rest: zero velocity and acceleration at both ends
+    env = np.sin(0.5 * np.pi * np.clip(np.minimum(t, t[-1] - t) / FAST_RAMP_S, 0.0, 1.0)) ** 2
+    amps = triangle_amplitudes(params) * (FAST_AMPLITUDE_UM / 20.0)
+    if set(params.outputs) >= {"x", "y"}:
+        amps = np.array([FAST_AMPLITUDE_UM if o in ("x", "y") else a for o, a in zip(params.outputs, amps)])
+    n = params.n_outputs
+    R = np.zeros((t.size, n))
+    R[:, 0] = env * sine(t, amplitude=float(amps[0]), frequency_hz=100.0)
+    if n > 1:
+        R[:, 1] = env * sine(t, amplitude=float(amps[1]), frequency_hz=75.0)
+    liss = Reference("lissajous_fast", t, R, f"Lissajous {amps[0]:g} µm at 100 / 75 Hz")
+    R = np.zeros((t.size, n))
+    line = 25.0
+    for h in (1, 3, 5):  # the triangle's Fourier series, 8 / pi^2 sum (-1)^((h-1)/2) sin(h w t) / h^2
+        R[:, 0] += 8.0 / np.pi ** 2 * (-1) ** ((h - 1) // 2) / h ** 2 * np.sin(2 * np.pi * h * line * t)
+    R[:, 0] *= float(amps[0]) * env
+    if n > 1:  # the slow axis advances from rest to rest
+        R[:, 1] = float(amps[1]) * (t / t[-1] - np.sin(2 * np.pi * t / t[-1]) / (2 * np.pi))
+    raster = Reference("raster_fast", t, R, f"raster line ±{amps[0]:g} µm at {line:g} Hz (harmonics 1, 3, 5)")
+    return [liss, raster]
+
+
 def builtin(name: str, params: BoucWenParams, *, rate_hz: float = 1e4) -> list[Reference]:
-    """A built-in reference set: ``triangles``, ``lissajous`` or ``paper`` (both).
+    """A built-in reference set: ``triangles``, ``lissajous``, ``paper`` (both) or ``fast``.
 
     Parameters
     ----------
@@ -184,6 +236,8 @@ def builtin(name: str, params: BoucWenParams, *, rate_hz: float = 1e4) -> list[R
         return [lissajous(params, rate_hz=rate_hz)]
     if name == "paper":
         return triangles(params, rate_hz=rate_hz) + [lissajous(params, rate_hz=rate_hz)]
+    if name == "fast":
+        return fast(params, rate_hz=rate_hz)
     raise InputError(f"unknown reference {name!r}: give a CSV file or one of {', '.join(BUILTIN)}")
 
 

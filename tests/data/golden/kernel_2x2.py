@@ -3,7 +3,7 @@
 import math
 import numpy as np
 from numba import njit
-from mbwpipe._kernels import COMP_SIGNATURE, PATH_SIGNATURE, RUN_SIGNATURE
+from mbwpipe._kernels import PATH_SIGNATURE, RUN_SIGNATURE
 from mbwpipe._kernels import general_step, step_kind, store_sample
 
 

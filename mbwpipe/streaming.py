@@ -1,0 +1,345 @@
+"""The augmented compensator as a stream: one reference sample in, one command out (issue: real time).
+
+Model inverted (Sec. V extended to the diagnosed effects):
+
+    c = amp(u)                     per input, the amplifier's first-order lag (dynamics effect)
+    w = D c - h(c) + E(c)          Eq. 4 with the creep and asymmetry stages in the file's order
+    y = G(z) w                     per output, the bending modes (dynamics effect)
+
+inverted stage by stage from the output: ``w_ref = G^-1 y_ref`` by preview inversion (:mod:`mbwpipe._preview`,
+a fixed delay of ``preview`` samples), then the inverse-multiplicative compensator of the static part,
+``c = clip(P (w_ref + h(c) - E(c)))`` (Eq. 17-18, solved at every sample), then ``u = amp^-1(c)``.  The modes
+are inverted as the last stage even where the file lists them before creep or asymmetry (diagnose writes
+them last; the difference is (G - 1) acting on the creep and asymmetry terms).  Drift is not predictable and
+is not compensated.
+
+:class:`Streaming` carries every state between calls (hysteresis, creep elements, the inverse filters'
+histories, the amplifiers); the offline export (:func:`stream_command`) runs the same compiled engine over the
+whole reference (padded with its last sample for the preview), so both give the same commands.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import _stream as S
+from ._kernels import stream_kernel
+from ._preview import MAX_ORDER, amplifier_decays, dynamics_inverses
+from .effects import REFERENCE_V, Asymmetry, Creep, Dynamics
+from .errors import InputError
+from .model import BoucWenParams
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class Layout:
+    """The engine's arrays for one compensator (:mod:`mbwpipe._stream`).
+
+    Parameters
+    ----------
+    ci : ndarray of int64
+        Sizes, flags and offsets.
+    cf : ndarray of float64
+        Parameters (V, µm, their ratios; decays per sample).
+    st0 : ndarray of float64
+        The state at rest (before the first sample).
+    preview : int
+        Samples of the future the dynamics inverse reads (the stream's delay).
+    info : dict
+        JSON-serialisable description (effects inverted, preview, sample rate).
+    """
+
+    ci: IntArray
+    cf: FloatArray
+    st0: FloatArray
+    preview: int
+    info: dict[str, Any]
+
+
+def _augmented_effects(params: BoucWenParams, tables: Sequence[Mapping[str, Any]], rate_hz: float) -> list[Any]:
+    from .augmented import build_augmented
+
+    return list(build_augmented(params, tables, sample_rate_hz=rate_hz))
+
+
+def build_layout(params: BoucWenParams, tables: Sequence[Mapping[str, Any]], *, sample_rate_hz: float,
+                 P: FloatArray, limit_v: FloatArray, exact: bool = True, max_iter: int = 1000,
+                 tol_v: float = 1e-9) -> Layout:
+    """Lay out the streaming compensator of an augmented model.
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The Bouc-Wen core.
+    tables : sequence of mapping
+        The augmented file's ``effects`` (creep, asymmetry, dynamics are inverted; drift is not).
+    sample_rate_hz : float
+        The reference's sample rate, Hz.
+    P : ndarray, shape (k, n)
+        The inverse gain D^-1 or D^+, V/µm.
+    limit_v : ndarray, shape (k,)
+        Amplifier limits, V.
+    exact : bool
+        Solve the algebraic loop at every sample (else the previous sample's state, a unit delay).
+    max_iter : int
+        Iteration cap per sample.
+    tol_v : float
+        Convergence tolerance, V.
+
+    Returns
+    -------
+    Layout
+
+    Raises
+    ------
+    InputError
+        Tables the effects refuse, or more than one dynamics table.
+    """
+    if not (np.isfinite(sample_rate_hz) and sample_rate_hz > 0):
+        raise InputError("the sample rate must be a positive number of Hz")
+    n, k = params.shape
+    m = min(n, k)
+    dt = 1.0 / sample_rate_hz
+    fx = _augmented_effects(params, tables, sample_rate_hz)
+    dyn = [e for e in fx if isinstance(e, Dynamics)]
+    if len(dyn) > 1:
+        raise InputError("the compensator inverts one dynamics table; merge the modes into one")
+    dynamics = dyn[0] if dyn else None
+    inverses = dynamics_inverses(dynamics, n, dt)
+    L = max(inv.preview for inv in inverses)
+    F = L + 2
+    Q = MAX_ORDER
+    stages: list[tuple[int, int, int, int, int]] = []
+    stage_f: list[float] = []
+    el_axis: list[int] = []
+    el_f: list[float] = []
+    creep_g: list[float] = []  # per stage and output: sum of w (1 - a) over its creep elements
+    for e in fx:
+        if isinstance(e, Creep):
+            e0 = len(el_axis)
+            taus = np.asarray(e.time_constants_s, dtype=np.float64)
+            decays = np.where(taus > 0, np.exp(-dt / np.where(taus > 0, taus, 1.0)), 0.0)
+            for a, i in enumerate(e.axes):
+                w = np.full(taus.size, e.gain_per_decade[a]) if e.weights is None else e.weights[a]
+                for ell in range(taus.size):
+                    el_axis.append(i)
+                    el_f += [float(decays[ell]), float(w[ell])]
+            stages.append((1, 0 if e.driver == "input" else 1, 0, e0, len(el_axis) - e0))
+            stage_f += [0.0] * (2 * n)
+            g = np.zeros(n)
+            for e_ in range(e0, len(el_axis)):
+                g[el_axis[e_]] += el_f[2 * e_ + 1] * (1.0 - el_f[2 * e_])
+            creep_g += g.tolist()
+        elif isinstance(e, Asymmetry):
+            coef = np.zeros((n, 2))
+            for a, i in enumerate(e.axes):
+                coef[i] = (float(e.even_fraction[a]), float(np.sum(np.abs(params.D[i]))) * REFERENCE_V)
+            coef[coef[:, 1] == 0, 0] = 0.0  # an output no input moves has no even part
+            stages.append((2, 0 if e.driver == "input" else 1, int(e.power), 0, 0))
+            stage_f += coef.ravel().tolist()
+            creep_g += [0.0] * n
+    blocks_f: list[tuple[str, Any]] = [
+        ("D", params.D), ("A", params.A), ("B", params.B), ("G", params.Gamma), ("P", P), ("lim", limit_v),
+        ("amp", amplifier_decays(dynamics, k, dt)),
+        ("fir", np.array([np.pad(inv.fir, (0, F - inv.fir.size)) for inv in inverses])),
+        ("num", np.array([inv.num for inv in inverses])), ("den", np.array([inv.den for inv in inverses])),
+        ("stg", np.array(stage_f)), ("el", np.array(el_f)), ("tol", np.array([tol_v])), ("cg", np.array(creep_g)),
+    ]
+    cf_parts, offsets = [], {}
+    pos = 0
+    for name, arr in blocks_f:
+        flat = np.ascontiguousarray(arr, dtype=np.float64).ravel()
+        offsets[name] = pos
+        cf_parts.append(flat)
+        pos += flat.size
+    cf = np.concatenate(cf_parts)
+    ci_tail: list[int] = []
+    stg_off = S.HEADER
+    for st in stages:
+        ci_tail += list(st)
+    elax_off = S.HEADER + len(ci_tail)
+    ci_tail += el_axis
+    axo_off = S.HEADER + len(ci_tail)
+    ci_tail += [inv.order for inv in inverses]
+    state_sizes = [("hist", F * n), ("v", n * (Q + 1)), ("w", n * (Q + 1)), ("h", n), ("sg", m),
+                   ("uc", 3 * k), ("acc", len(el_axis)), ("E", n), ("q", 1)]
+    st_off = {}
+    pos = 0
+    for name, size in state_sizes:
+        st_off[name] = pos
+        pos += size
+    st0 = np.zeros(pos)
+    st0[st_off["sg"]:st_off["sg"] + m] = 1.0  # h = 0 at rest: the orthant of +0 (as the kernels start)
+    header = np.zeros(S.HEADER, dtype=np.int64)
+    header[[S.CI_N, S.CI_K, S.CI_M, S.CI_L, S.CI_EXACT, S.CI_MAXIT, S.CI_NST, S.CI_NEL, S.CI_O]] = (
+        n, k, m, L, int(exact), int(max_iter), len(stages), len(el_axis), Q)
+    for idx, name in zip((S.CF_D, S.CF_A, S.CF_B, S.CF_G, S.CF_P, S.CF_LIM, S.CF_AMP, S.CF_FIR, S.CF_NUM,
+                          S.CF_DEN, S.CF_STG, S.CF_EL, S.CF_TOL, S.CF_CG),
+                         ("D", "A", "B", "G", "P", "lim", "amp", "fir", "num", "den", "stg", "el", "tol", "cg")):
+        header[idx] = offsets[name]
+    header[S.CI_STG], header[S.CI_ELAX], header[S.CI_AXO] = stg_off, elax_off, axo_off
+    for idx, name in zip((S.ST_HIST, S.ST_V, S.ST_W, S.ST_H, S.ST_SG, S.ST_UC, S.ST_ACC, S.ST_E, S.ST_Q),
+                         ("hist", "v", "w", "h", "sg", "uc", "acc", "E", "q")):
+        header[idx] = st_off[name]
+    ci = np.concatenate([header, np.asarray(ci_tail, dtype=np.int64)])
+    info = {"sample_rate_hz": float(sample_rate_hz), "preview_samples": int(L),
+            "inverted": [e.name for e in fx],
+            "dynamics_inverse": ("preview (zero-phase-error tracking of the zeros near -1 or outside the unit "
+                                 "circle), modes inverted as the last stage" if dynamics is not None else "none")}
+    return Layout(ci, cf, st0, L, info)
+
+
+class Streaming:
+    """The augmented compensator, one sample at a time, as on a real-time board.
+
+    ``step(y_ref)`` takes the reference at sample q (µm, one per output) and returns the command (V, one
+    per input) for sample ``q - preview``: the dynamics inverse reads ``preview`` samples ahead, so the
+    commands come out delayed by that many samples (0 V while none is due).  ``block(R)`` does the same for
+    several samples in one call; ``flush()`` feeds the last reference sample ``preview`` more times and
+    returns the commands still due.  ``reset()`` returns to rest.
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The Bouc-Wen core.
+    effects : sequence of mapping
+        An augmented parameter file's ``effects`` tables (``()``: the classical compensator, Eq. 17-18).
+    sample_rate_hz : float
+        Sample rate of the reference, Hz.
+    options : CompensateOptions, optional
+        Limits, loop, tolerance, pseudo-inverse.
+
+    Raises
+    ------
+    InputError
+        Tables the effects refuse, a singular D without ``pinv``, or a bad sample rate.
+    """
+
+    def __init__(self, params: BoucWenParams, effects: Sequence[Mapping[str, Any]] = (), *, sample_rate_hz: float,
+                 options: Any = None) -> None:
+        from .compensate import CompensateOptions, _limits, inverse_gain
+
+        opts = options or CompensateOptions()
+        self.params = params
+        self.layout = build_layout(params, effects, sample_rate_hz=sample_rate_hz,
+                                   P=inverse_gain(params.D, pinv=opts.pinv), limit_v=_limits(opts, params.n_inputs),
+                                   exact=opts.loop == "exact", max_iter=opts.max_iter, tol_v=opts.tol_v)
+        self.preview = self.layout.preview
+        self._kernel = stream_kernel(params.n_outputs, params.n_inputs)
+        self._state = self.layout.st0.copy()
+        self._stats = np.zeros(S.STATS, dtype=np.int64)
+        self._r1 = np.zeros((1, params.n_outputs))
+        self._u1 = np.zeros((1, params.n_inputs))
+        self._last: FloatArray | None = None
+
+    @property
+    def delay_s(self) -> float:
+        """The commands' delay behind the reference, s (``preview`` samples)."""
+        return self.preview / self.layout.info["sample_rate_hz"]
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Counts so far: ``saturated`` (of which ``bandwidth``: the amplifier's inverse asked for more than
+        the limit), ``unconverged``, ``iterations`` and ``commands`` written."""
+        keys = ("saturated", "bandwidth", "unconverged", "iterations", "commands")
+        return dict(zip(keys, (int(v) for v in self._stats)))
+
+    def reset(self) -> None:
+        """Back to rest: every state as before the first sample."""
+        self._state[:] = self.layout.st0
+        self._stats[:] = 0
+        self._last = None
+
+    def step(self, y_ref: ArrayLike) -> FloatArray:
+        """The command (k,) V due after the reference sample ``y_ref`` (n,) µm.
+
+        Parameters
+        ----------
+        y_ref : array_like, shape (n,)
+            The reference at this sample, µm.
+
+        Returns
+        -------
+        ndarray, shape (k,)
+            The command for the sample ``preview`` steps earlier, V.
+        """
+        self._r1[0] = y_ref
+        self._kernel(self.layout.ci, self.layout.cf, self._state, self._r1, self._u1, self._stats)
+        self._last = self._r1[0].copy()
+        return self._u1[0].copy()
+
+    def block(self, R: ArrayLike) -> FloatArray:
+        """The commands (b, k) V due after the reference samples ``R`` (b, n) µm, in one call.
+
+        Parameters
+        ----------
+        R : array_like, shape (b, n)
+            Reference samples, µm.
+
+        Returns
+        -------
+        ndarray, shape (b, k)
+            Row q: the command for the reference row q - ``preview`` (counting across calls), V.
+
+        Raises
+        ------
+        InputError
+            A block that is not (b, n) or holds non-finite values.
+        """
+        Ra = np.ascontiguousarray(R, dtype=np.float64)
+        n = self.params.n_outputs
+        if Ra.ndim != 2 or Ra.shape[1] != n or not np.all(np.isfinite(Ra)):
+            raise InputError(f"a block of reference samples must be (b, {n}) finite values in µm")
+        U = np.empty((Ra.shape[0], self.params.n_inputs))
+        self._kernel(self.layout.ci, self.layout.cf, self._state, Ra, U, self._stats)
+        if Ra.shape[0]:
+            self._last = Ra[-1].copy()
+        return U
+
+    def flush(self) -> FloatArray:
+        """The ``preview`` commands (preview, k) V still due, the last reference sample held.
+
+        Returns
+        -------
+        ndarray, shape (preview, k)
+        """
+        if self._last is None or self.preview == 0:
+            return np.zeros((0, self.params.n_inputs))
+        return self.block(np.repeat(self._last[None, :], self.preview, axis=0))
+
+
+def stream_command(params: BoucWenParams, effects: Sequence[Mapping[str, Any]], t: FloatArray, R: FloatArray,
+                   options: Any) -> tuple[FloatArray, dict[str, int], dict[str, Any]]:
+    """Offline export through the streaming engine: the commands (N, k) V aligned with the reference.
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The Bouc-Wen core.
+    effects : sequence of mapping
+        The augmented file's ``effects``.
+    t : ndarray, shape (N,)
+        Times, s (uniform: their mean rate is the compensator's).
+    R : ndarray, shape (N, n)
+        The reference, µm.
+    options : CompensateOptions
+        Limits, loop, tolerance.
+
+    Returns
+    -------
+    (ndarray, dict, dict)
+        The commands, the counts (:attr:`Streaming.stats`) and the layout's description.
+    """
+    rate = (t.size - 1) / max(float(t[-1] - t[0]), 1e-12) if t.size > 1 else 1.0
+    comp = Streaming(params, effects, sample_rate_hz=rate, options=options)
+    U = comp.block(R)
+    tail = comp.flush()
+    U = np.concatenate([U, tail])[comp.preview:]
+    return U, comp.stats, comp.layout.info
