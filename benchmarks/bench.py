@@ -23,6 +23,11 @@ the measured value, the baseline and their ratio.  Targets (issue 2):
   of it); and the two solvers, the own Levenberg-Marquardt against
   ``scipy.optimize.least_squares`` (trf, bounds, ``x_scale='jac'``), on the
   same problems: time and the RMS error reached;
+- the streaming compensator (issue 13), 3x3 with every effect on (creep on the input and on the output,
+  quadratic and cubic even parts, two bending modes and the amplifiers' lag), on the 100 Hz Lissajous and
+  the paper's: <= 2 us per sample in a block call (baseline: the classical compensator, offline, on the
+  same reference); one ``step()`` per sample from Python (baseline: the block figure); the C export
+  compiled with the system's compiler (-O2), ns per sample (baseline: the block figure);
 - the generated, per-shape path kernel against a plain generic numba loop
   doing the same per-sample step (3x3, 1 M samples, every input moving):
   ``mbwpipe._kernels`` says such a loop "runs about four times slower".
@@ -166,6 +171,94 @@ def bench_compensator() -> None:
         us = dt / ref.t.size * 1e6
         line(f"compensator step 3x3, {loop} loop", f"{us:.3f} us", f"{base * 1e6:.1f} us", base * 1e6 / us,
              "< 1 us per sample")
+
+
+EVERY_EFFECT = (
+    {"type": "creep", "axes": ["x", "y"], "gain_per_decade": 0.02, "time_constants_s": [0.01, 0.1, 1.0, 10.0]},
+    {"type": "asymmetry", "axes": ["x", "y", "z"], "even_fraction": [0.05, 0.04, 0.08]},
+    {"type": "creep", "axes": ["z"], "driver": "output", "gain_per_decade": 0.03, "time_constants_s": [0.05, 0.5]},
+    {"type": "asymmetry", "axes": ["y"], "even_fraction": 0.03, "driver": "output", "power": 3},
+    {"type": "dynamics", "axes": ["x", "y"], "mode_hz": [600.0, 900.0], "damping": 0.03, "amplifier_hz": 2500.0,
+     "mode2_hz": [0.0, 2200.0], "weight2": [0.0, 0.2]},
+)
+
+C_DRIVER = r"""
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include "mbw_compensator.h"
+int main(int argc, char **argv) {
+    FILE *f = fopen(argv[1], "rb");
+    long n = atol(argv[2]), q;
+    static mbw_compensator c;
+    double *R = malloc(sizeof(double) * MBW_N_OUTPUTS * n), u[MBW_N_INPUTS], best = 1e300, acc = 0.0;
+    struct timespec t0, t1;
+    int rep;
+    (void)argc;
+    if (!f || fread(R, sizeof(double), MBW_N_OUTPUTS * n, f) != (size_t)(MBW_N_OUTPUTS * n)) return 1;
+    for (rep = 0; rep < 5; rep++) {
+        double el;
+        mbw_init(&c);
+        clock_gettime(CLOCK_MONOTONIC, &t0);
+        for (q = 0; q < n; q++) { mbw_step(&c, R + q * MBW_N_OUTPUTS, u); acc += u[0]; }
+        clock_gettime(CLOCK_MONOTONIC, &t1);
+        el = (t1.tv_sec - t0.tv_sec) * 1e9 + (t1.tv_nsec - t0.tv_nsec);
+        if (el < best) best = el;
+    }
+    printf("%.1f %g\n", best / n, acc);
+    return 0;
+}
+"""
+
+
+def bench_streaming(tmp: Path) -> None:
+    import shutil
+
+    from mbwpipe.compensate import CompensateOptions, Streaming, feedforward
+    from mbwpipe.formats.csource import write_c
+    from mbwpipe.references import fast, lissajous
+
+    p = load_rig("pt230_94_ideal").params
+    opts = CompensateOptions(limit_v=250.0)
+    for ref in (fast(p)[0], lissajous(p)):
+        comp = Streaming(p, EVERY_EFFECT, sample_rate_hz=1e4, options=opts)
+        comp.block(ref.R[:10])
+
+        def run_block():
+            comp.reset()
+            comp.block(ref.R)
+
+        t_block = best_of(run_block, 3) / ref.t.size
+        feedforward(p, ref.t[:10], ref.R[:10], opts)
+        t_cls = best_of(lambda: feedforward(p, ref.t, ref.R, opts), 3) / ref.t.size
+        line(f"streaming 3x3, every effect, {ref.name}", f"{t_block * 1e6:.3f} us", f"{t_cls * 1e6:.3f} us",
+             t_cls / t_block, "<= 2 us per sample (baseline: classical, offline)")
+        n_steps = min(ref.t.size, 20_000)
+
+        def run_steps():
+            comp.reset()
+            for r in ref.R[:n_steps]:
+                comp.step(r)
+
+        t_step = best_of(run_steps, 3) / n_steps
+        line("  one step() per sample from Python", f"{t_step * 1e6:.3f} us", f"{t_block * 1e6:.3f} us",
+             t_block / t_step, "(numba's dispatch of one call, ~1 us here)")
+        cc = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+        if cc is None:
+            print("  C export: no C compiler on this machine", flush=True)
+            continue
+        d = tmp / f"c_{ref.name}"
+        write_c(comp.layout, d, inputs=p.inputs, outputs=p.outputs, provenance={"bench": ref.name})
+        (d / "main.c").write_text(C_DRIVER)
+        subprocess.run([cc, "-std=c99", "-O2", "-o", str(d / "bench"), str(d / "main.c"),
+                        str(d / "mbw_compensator.c"), "-lm"], check=True)
+        np.ascontiguousarray(ref.R, dtype="<f8").tofile(d / "ref.bin")
+        out = subprocess.run([str(d / "bench"), str(d / "ref.bin"), str(ref.t.size)], check=True,
+                             capture_output=True, text=True).stdout.split()
+        ns = float(out[0])
+        line("  C export (cc -O2), mbw_step", f"{ns:.0f} ns", f"{t_block * 1e9:.0f} ns", t_block * 1e9 / ns,
+             "printed (a real-time target's budget)")
 
 
 def bench_suite() -> None:
@@ -385,6 +478,7 @@ ENTRIES = {
     "simulate": lambda tmp: bench_simulate(),
     "generic_loop": lambda tmp: bench_generic_loop(),
     "compensator": lambda tmp: bench_compensator(),
+    "streaming": bench_streaming,
     "suite": lambda tmp: bench_suite(),
     "read": bench_read,
     "identify": bench_identify,

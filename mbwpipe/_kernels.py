@@ -862,7 +862,7 @@ def stream_source(n: int, k: int) -> str:
     L = _header(n, k, "streaming compensator")
     L[1] += f"; stream helpers: {_stream_digest()}"
     L.insert(L.index("from numba import njit") + 1, "from mbwpipe._kernels import STREAM_SIGNATURE")
-    L.insert(L.index("from numba import njit") + 2, "from mbwpipe._stream import _chain, _creep_begin, _prefilter, _solve")
+    L.insert(L.index("from numba import njit") + 2, "from mbwpipe._stream import _chain, _prefilter, _solve")
     L.insert(L.index("from numba import njit") + 3, "from mbwpipe import _stream as S")
     L += [
         _JIT_STREAM,
@@ -896,16 +896,14 @@ def stream_source(n: int, k: int) -> str:
         L.append(f"    fy{i} = 0.0")
     L += [f"    sg{j} = st[osg + {j}]" for j in range(m)]
     L += _work(n, k, m)
-    # the helpers' scratch (offsets as mbwpipe._stream.scratch): creep sums, u, h, x, y, E, slopes
+    # the helpers' scratch (offsets as mbwpipe._stream.scratch): u, h, x, y, E, slopes
     L += [f"    rs = np.empty({n})", f"    xJ = np.empty(({k}, {k}))", f"    xb = np.empty({k})",
-          f"    wo = {n} * max(ci[S.CI_NST], 1)", f"    wk = np.empty(wo + {k + 7 * n})"]
+          f"    wk = np.empty({k + 7 * n})"]
     L.append("    for q in range(N):")
     ind = "        "
     L.append(f"{ind}if not _prefilter(ci, cf, st, R[q], rs):")
     L += [f"{ind}    U[q, {j}] = 0.0" for j in range(k)]
     L.append(f"{ind}    continue")
-    L.append(f"{ind}if effects:")
-    L.append(f"{ind}    _creep_begin(ci, cf, st, wk)")
     for j in range(m):
         L.append(f"{ind}ss{j} = sg{j}")
     for i in range(n):
@@ -924,13 +922,13 @@ def stream_source(n: int, k: int) -> str:
     L.append(f"{ind}while True:")
     ind2 = ind + "    "
     L += _step_to_command(n, k, m, ind2)
-    L.append(f"{ind2}if effects:")
-    L += [f"{ind2}    wk[wo + {j}] = u{j}" for j in range(k)]
-    L += [f"{ind2}    wk[wo + {k + i}] = h{i}" for i in range(n)]
+    L.append(f"{ind2}if effects and not last:  # the last pass needs no E (the commit below computes it)")
+    L += [f"{ind2}    wk[{j}] = u{j}" for j in range(k)]
+    L += [f"{ind2}    wk[{k + i}] = h{i}" for i in range(n)]
     L.append(f"{ind2}    _chain(ci, cf, st, wk, False)")
     for i in range(n):
-        L += [f"{ind2}    E{i} = wk[wo + {k + 4 * n + i}]", f"{ind2}    fx{i} = wk[wo + {k + 5 * n + i}]",
-              f"{ind2}    fy{i} = wk[wo + {k + 6 * n + i}]"]
+        L += [f"{ind2}    E{i} = wk[{k + 4 * n + i}]", f"{ind2}    fx{i} = wk[{k + 5 * n + i}]",
+              f"{ind2}    fy{i} = wk[{k + 6 * n + i}]"]
     L.append(f"{ind2}if last:")
     ind3 = ind2 + "    "
     # the amplifiers' inverse: the command that brings the core to u (clamped: the core gets less)
@@ -983,9 +981,10 @@ def stream_source(n: int, k: int) -> str:
         L.append(f"{ind}upp{j} = up{j}")
         L.append(f"{ind}up{j} = u{j}")
     L.append(f"{ind}if effects:")
-    L += [f"{ind}    wk[wo + {j}] = u{j}" for j in range(k)]
-    L += [f"{ind}    wk[wo + {k + i}] = h{i}" for i in range(n)]
+    L += [f"{ind}    wk[{j}] = u{j}" for j in range(k)]
+    L += [f"{ind}    wk[{k + i}] = h{i}" for i in range(n)]
     L.append(f"{ind}    _chain(ci, cf, st, wk, True)")
+    L += [f"{ind}    E{i} = wk[{k + 4 * n + i}]" for i in range(n)]
     # the state back into st
     for j in range(k):
         L.append(f"    st[ouc + {j}] = up{j}")
@@ -1006,7 +1005,7 @@ def _stream_digest() -> str:
 
     from . import _stream
 
-    funcs = (_stream._chain, _stream._creep_begin, _stream._prefilter, _stream._solve)
+    funcs = (_stream._chain, _stream._prefilter, _stream._solve)
     src = "".join(inspect.getsource(f.py_func) for f in funcs)
     return hashlib.sha256(src.encode()).hexdigest()[:12]
 

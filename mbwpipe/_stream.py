@@ -36,8 +36,8 @@ CF_D, CF_A, CF_B, CF_G, CF_P, CF_LIM, CF_AMP, CF_FIR, CF_NUM, CF_DEN, CF_STG, CF
 # ci header: offsets into ci
 CI_STG, CI_ELAX, CI_AXO = range(23, 26)
 # ci header: offsets into st
-ST_HIST, ST_V, ST_W, ST_H, ST_SG, ST_UC, ST_ACC, ST_E, ST_Q = range(26, 35)
-HEADER = 35
+ST_HIST, ST_V, ST_W, ST_H, ST_SG, ST_UC, ST_ACC, ST_E, ST_Q, ST_AGG = range(26, 36)
+HEADER = 36
 STAGE_INTS = 5  # per stage: type (1 creep, 2 asymmetry), driver (0 input, 1 output), power, first element, elements
 STATS = 5  # saturated samples, of which bandwidth-limited, unconverged samples, iterations, commands written
 
@@ -55,9 +55,9 @@ def scratch(n: int, k: int, n_stages: int) -> dict[str, int]:
     Returns
     -------
     dict
-        Offset of each part (``agg``, ``u``, ``hc``, ``x``, ``y``, ``E``, ``dE``) and the ``size``.
+        Offset of each part (``u``, ``hc``, ``x``, ``y``, ``E``, ``dE``) and the ``size``.
     """
-    sizes = (("agg", n * max(n_stages, 1)), ("u", k), ("hc", n), ("x", n), ("y", 2 * n), ("E", n), ("dE", 2 * n))
+    sizes = (("u", k), ("hc", n), ("x", n), ("y", 2 * n), ("E", n), ("dE", 2 * n))
     out, pos = {}, 0
     for name, size in sizes:
         out[name] = pos
@@ -67,40 +67,25 @@ def scratch(n: int, k: int, n_stages: int) -> dict[str, int]:
 
 
 @njit(**_NJIT)
-def _creep_begin(ci, cf, st, agg):  # pragma: no cover - compiled
-    """Per stage and output, ``agg[s n + i] = sum_e w_e a_e acc_e`` (``agg``: the start of ``wk``): the creep
-    elements' part that does not depend on this sample's driver (the rest is ``g_si d_i``, ``g`` in ``cf``)."""
-    n = ci[CI_N]
-    oel, oax, oacc = ci[CF_EL], ci[CI_ELAX], ci[ST_ACC]
-    for s in range(ci[CI_NST]):
-        b = ci[CI_STG] + s * STAGE_INTS
-        for i in range(n):
-            agg[s * n + i] = 0.0
-        if ci[b] == 1:
-            for e in range(ci[b + 3], ci[b + 3] + ci[b + 4]):
-                agg[s * n + ci[oax + e]] += cf[oel + 2 * e + 1] * cf[oel + 2 * e] * st[oacc + e]
-
-
-@njit(**_NJIT)
 def _chain(ci, cf, st, wk, commit):  # pragma: no cover - compiled
     """The augmented static output at the command ``u`` (k,) V with stepped state ``hc`` (n,) µm (in ``wk``).
 
     Writes into ``wk`` (offsets :func:`scratch`) ``x = D u``, ``y[:n]`` (the output, µm; ``y[n:]`` holds a
     stage's input), ``E = y - (D u - h)`` and the slopes ``dE[:n]`` (of E_i in x_i, the input-driven stages)
     and ``dE[n:]`` (in the output a stage reads, the output-driven ones) for the Newton step.  The creep and
-    asymmetry stages run in the file's order (creep: ``agg + g d`` per output, :func:`_creep_begin`); with
-    ``commit`` the creep elements advance to this sample, ``acc = a acc + (1 - a) d``.
+    asymmetry stages run in the file's order; a creep stage adds ``agg + g d`` per output, with ``agg =
+    sum_e w_e a_e acc_e`` over its elements (kept in ``st``) and ``g = sum_e w_e (1 - a_e)`` (in ``cf``);
+    with ``commit`` the elements advance to this sample, ``acc = a acc + (1 - a) d``, and ``agg`` is renewed
+    for the next one.
     """
     n, k = ci[CI_N], ci[CI_K]
-    o = n * max(ci[CI_NST], 1)
-    agg = wk[0:o]
-    u = wk[o:o + k]
-    hc = wk[o + k:o + k + n]
-    x = wk[o + k + n:o + k + 2 * n]
-    y = wk[o + k + 2 * n:o + k + 4 * n]
-    E = wk[o + k + 4 * n:o + k + 5 * n]
-    dE = wk[o + k + 5 * n:o + k + 7 * n]
-    oD, ocg, oel, oax, oacc = ci[CF_D], ci[CF_CG], ci[CF_EL], ci[CI_ELAX], ci[ST_ACC]
+    u = wk[0:k]
+    hc = wk[k:k + n]
+    x = wk[k + n:k + 2 * n]
+    y = wk[k + 2 * n:k + 4 * n]
+    E = wk[k + 4 * n:k + 5 * n]
+    dE = wk[k + 5 * n:k + 7 * n]
+    oD, ocg, oel, oax, oacc, oagg = ci[CF_D], ci[CF_CG], ci[CF_EL], ci[CI_ELAX], ci[ST_ACC], ci[ST_AGG]
     for i in range(n):
         acc = 0.0
         for j in range(k):
@@ -118,16 +103,20 @@ def _chain(ci, cf, st, wk, commit):  # pragma: no cover - compiled
                 y[n + i] = y[i]
             for i in range(n):
                 g = cf[ocg + s * n + i]
-                if g != 0.0 or agg[s * n + i] != 0.0:
+                if g != 0.0 or st[oagg + s * n + i] != 0.0:
                     d = x[i] if driver == 0 else y[n + i]
-                    y[i] += agg[s * n + i] + g * d
+                    y[i] += st[oagg + s * n + i] + g * d
                     dE[slope + i] += g
             if commit:
+                for i in range(n):
+                    st[oagg + s * n + i] = 0.0
                 for e in range(ci[b + 3], ci[b + 3] + ci[b + 4]):
                     i = ci[oax + e]
                     a = cf[oel + 2 * e]
                     d = x[i] if driver == 0 else y[n + i]
-                    st[oacc + e] = a * st[oacc + e] + (1.0 - a) * d
+                    acc = a * st[oacc + e] + (1.0 - a) * d
+                    st[oacc + e] = acc
+                    st[oagg + s * n + i] += cf[oel + 2 * e + 1] * a * acc
         else:  # asymmetry: c s (d / s)^2 or c s |d / s|^3
             o = ci[CF_STG] + s * 2 * n
             for i in range(n):
@@ -145,7 +134,7 @@ def _chain(ci, cf, st, wk, commit):  # pragma: no cover - compiled
         E[i] = y[i] - (x[i] - hc[i])
 
 
-@njit(**_NJIT)
+@njit(inline="always", **_NJIT)
 def _prefilter(ci, cf, st, r, rs):  # pragma: no cover - compiled
     """Take r[q] into the history; write r_s[q - L] into ``rs``; False while q < L (nothing due yet).
 

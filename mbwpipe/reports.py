@@ -7,6 +7,8 @@ computed here.
 
 from __future__ import annotations
 
+from typing import Any
+
 import json
 
 from .evaluate import PAPER_SOURCE
@@ -73,6 +75,8 @@ def metrics_markdown(m: Metrics, *, title: str = "mbwpipe evaluation") -> str:
                     L.append(f"| {ref} | {comp} | {ax} | {v['rms_um']:.4f} | {_f(v['rms_pct'], '{:.3f}')} | "
                              f"{v['max_um']:.4f} | {_f(v['max_pct'], '{:.3f}')} |")
         L.append("")
+    if "tracking" in metrics:
+        L += _tracking_by_compensator(metrics["tracking"])
     if "loop_closure" in metrics:
         L += ["## Closing the algebraic loop U -> H(U) -> U", "",
               "Model tracking error (plant = model, no noise) of the two ways to close the loop:", "",
@@ -85,6 +89,37 @@ def metrics_markdown(m: Metrics, *, title: str = "mbwpipe evaluation") -> str:
     L += ["## Amplifier saturation", "", (", ".join(f"{k}: {v} samples" for k, v in sat.items())
                                           if sat else "No command reached the amplifier limits."), ""]
     return "\n".join(L)
+
+
+COMPENSATOR_ORDER = ("linear", "inverse-d", "bouc-wen", "augmented")
+
+
+def _tracking_by_compensator(tracking: dict[str, Any]) -> list[str]:
+    """Lines of the tracking RMS (% of range) side by side per compensator, each reference and moving axis."""
+    present = [c for c in COMPENSATOR_ORDER if any(c in comps for comps in tracking.values())]
+    present += sorted({c for comps in tracking.values() for c in comps} - set(present))
+    if len(present) < 2:
+        return []
+    ratio = "bouc-wen" in present and "augmented" in present
+    L = ["## Tracking by compensator (RMS, % of range)", "",
+         "The same references run with each compensator (`*_fast`: scan rates, where the bending mode and the "
+         "amplifier matter as much as the hysteresis)." + (" The last column is the augmented compensator's "
+                                                            "error over the classical one's." if ratio else ""), "",
+         "| reference | axis | " + " | ".join(present) + (" | augmented / bouc-wen |" if ratio else " |"),
+         "|---|---|" + "---:|" * (len(present) + ratio)]
+    for ref, comps in tracking.items():
+        axes = next(iter(comps.values()))
+        for ax in axes:
+            if not any((comps.get(c) or {}).get(ax, {}).get("rms_pct") is not None for c in present):
+                continue  # the reference does not move on this axis
+            vals = [(comps.get(c) or {}).get(ax, {}).get("rms_pct") for c in present]
+            row = f"| {ref} | {ax} | " + " | ".join(_f(v, "{:.3f}") for v in vals) + " |"
+            if ratio:
+                a, b = comps.get("augmented", {}).get(ax, {}).get("rms_pct"), comps.get("bouc-wen", {}).get(
+                    ax, {}).get("rms_pct")
+                row += f" {_f(a / b if a is not None and b else None, '{:.2f}')} |"
+            L.append(row)
+    return L + [""]
 
 
 def gap_markdown(g: Gap) -> str:

@@ -169,7 +169,7 @@ def build_layout(params: BoucWenParams, tables: Sequence[Mapping[str, Any]], *, 
     axo_off = S.HEADER + len(ci_tail)
     ci_tail += [inv.order for inv in inverses]
     state_sizes = [("hist", F * n), ("v", n * (Q + 1)), ("w", n * (Q + 1)), ("h", n), ("sg", m),
-                   ("uc", 3 * k), ("acc", len(el_axis)), ("E", n), ("q", 1)]
+                   ("uc", 3 * k), ("acc", len(el_axis)), ("E", n), ("q", 1), ("agg", n * max(len(stages), 1))]
     st_off = {}
     pos = 0
     for name, size in state_sizes:
@@ -185,8 +185,8 @@ def build_layout(params: BoucWenParams, tables: Sequence[Mapping[str, Any]], *, 
                          ("D", "A", "B", "G", "P", "lim", "amp", "fir", "num", "den", "stg", "el", "tol", "cg")):
         header[idx] = offsets[name]
     header[S.CI_STG], header[S.CI_ELAX], header[S.CI_AXO] = stg_off, elax_off, axo_off
-    for idx, name in zip((S.ST_HIST, S.ST_V, S.ST_W, S.ST_H, S.ST_SG, S.ST_UC, S.ST_ACC, S.ST_E, S.ST_Q),
-                         ("hist", "v", "w", "h", "sg", "uc", "acc", "E", "q")):
+    for idx, name in zip((S.ST_HIST, S.ST_V, S.ST_W, S.ST_H, S.ST_SG, S.ST_UC, S.ST_ACC, S.ST_E, S.ST_Q, S.ST_AGG),
+                         ("hist", "v", "w", "h", "sg", "uc", "acc", "E", "q", "agg")):
         header[idx] = st_off[name]
     ci = np.concatenate([header, np.asarray(ci_tail, dtype=np.int64)])
     info = {"sample_rate_hz": float(sample_rate_hz), "preview_samples": int(L),
@@ -235,9 +235,9 @@ class Streaming:
         self._kernel = stream_kernel(params.n_outputs, params.n_inputs)
         self._state = self.layout.st0.copy()
         self._stats = np.zeros(S.STATS, dtype=np.int64)
-        self._r1 = np.zeros((1, params.n_outputs))
+        self._r1 = np.zeros((1, params.n_outputs))  # the last reference sample fed (flush holds it)
         self._u1 = np.zeros((1, params.n_inputs))
-        self._last: FloatArray | None = None
+        self._fed = False
 
     @property
     def delay_s(self) -> float:
@@ -255,7 +255,7 @@ class Streaming:
         """Back to rest: every state as before the first sample."""
         self._state[:] = self.layout.st0
         self._stats[:] = 0
-        self._last = None
+        self._fed = False
 
     def step(self, y_ref: ArrayLike) -> FloatArray:
         """The command (k,) V due after the reference sample ``y_ref`` (n,) µm.
@@ -272,7 +272,7 @@ class Streaming:
         """
         self._r1[0] = y_ref
         self._kernel(self.layout.ci, self.layout.cf, self._state, self._r1, self._u1, self._stats)
-        self._last = self._r1[0].copy()
+        self._fed = True
         return self._u1[0].copy()
 
     def block(self, R: ArrayLike) -> FloatArray:
@@ -300,7 +300,8 @@ class Streaming:
         U = np.empty((Ra.shape[0], self.params.n_inputs))
         self._kernel(self.layout.ci, self.layout.cf, self._state, Ra, U, self._stats)
         if Ra.shape[0]:
-            self._last = Ra[-1].copy()
+            self._r1[0] = Ra[-1]
+            self._fed = True
         return U
 
     def flush(self) -> FloatArray:
@@ -310,9 +311,9 @@ class Streaming:
         -------
         ndarray, shape (preview, k)
         """
-        if self._last is None or self.preview == 0:
+        if not self._fed or self.preview == 0:
             return np.zeros((0, self.params.n_inputs))
-        return self.block(np.repeat(self._last[None, :], self.preview, axis=0))
+        return self.block(np.repeat(self._r1, self.preview, axis=0))
 
 
 def stream_command(params: BoucWenParams, effects: Sequence[Mapping[str, Any]], t: FloatArray, R: FloatArray,

@@ -11,6 +11,7 @@ MBW  := $(BIN)/mbwpipe
 .PHONY: paper
 paper: $(OUT)/report.md $(OUT)/gap.json views
 	@sed -n '/^## Table I/,/^Column/p' $(OUT)/report.md
+	@sed -n '/^## Tracking by compensator/,/^$$/p' $(OUT)/report.md | sed -n '5,$$p' 
 	@sed -n '3p' $(OUT)/gap.md
 	@echo "paper pipeline done: report in $(OUT)/report.md, figures in $(OUT)/metrics.json, gap in $(OUT)/gap.md"
 
@@ -24,26 +25,24 @@ $(OUT)/params.json: $(OUT)/characterization.mcap
 	$(MBW) identify $< -o $@
 
 # Sec. V, VI-C, VI-D: compensated runs (triangles one axis at a time, the
-# Lissajous scan), each beside the linear feedforward baseline
+# Lissajous scan), each beside the linear feedforward baseline; beyond the
+# paper, the same at scan rates (100 Hz Lissajous, 25 Hz raster line)
 $(OUT)/run.mcap: $(OUT)/params.json
-	$(MBW) compensate $< --rig $(RIG) --seed $(SEED) --reference paper --baseline linear -o $@
+	$(MBW) compensate $< --rig $(RIG) --seed $(SEED) --reference paper --reference fast --baseline linear -o $@
 
 # Beyond the paper: the compensator with the diagnosed effects (gap.json below)
 $(OUT)/run_augmented.mcap: $(OUT)/augmented.json
-	$(MBW) compensate $< --compensator augmented --baseline none --rig $(RIG) --seed $(SEED) --reference paper -o $@
+	$(MBW) compensate $< --compensator augmented --baseline none --rig $(RIG) --seed $(SEED) --reference paper --reference fast -o $@
 
 # Table I and the tracking errors, as JSON and as a Markdown report
-$(OUT)/metrics.json: $(OUT)/characterization.mcap $(OUT)/run.mcap $(OUT)/run_augmented.mcap
-	$(MBW) evaluate $^ -o $@ --report $(OUT)/report.md
-
-$(OUT)/report.md: $(OUT)/metrics.json
+$(OUT)/metrics.json $(OUT)/report.md &: $(OUT)/characterization.mcap $(OUT)/run.mcap $(OUT)/run_augmented.mcap
+	$(MBW) evaluate $^ -o $(OUT)/metrics.json --report $(OUT)/report.md
 
 # Beyond the paper: where the classical model misses the rig, which effect
 # causes it, how far the gap shrinks once it is added (held-out)
-$(OUT)/gap.json: $(OUT)/characterization.mcap $(OUT)/params.json
-	$(MBW) diagnose $< --params $(OUT)/params.json -o $@ --report $(OUT)/gap.md --augmented $(OUT)/augmented.json
-
-$(OUT)/gap.md $(OUT)/augmented.json: $(OUT)/gap.json
+# (one run writes all three: a grouped target, so that make re-reads their times after it)
+$(OUT)/gap.json $(OUT)/gap.md $(OUT)/augmented.json &: $(OUT)/characterization.mcap $(OUT)/params.json
+	$(MBW) diagnose $< --params $(OUT)/params.json -o $(OUT)/gap.json --report $(OUT)/gap.md --augmented $(OUT)/augmented.json
 
 # The blind check of the diagnosis: scenarios with withheld effects (compound: 0-3 effects at once, in
 # forms drawn from several variants; BLIND_CAMPAIGN=single for one effect in the rig's default forms)

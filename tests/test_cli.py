@@ -202,6 +202,29 @@ def test_compensate_bad_inputs(chain, tmp_path):
     assert not (tmp_path / "r.mcap").exists() and not (tmp_path / "c2.csv").exists()
 
 
+def test_export_c_and_fast_references(chain, tmp_path):
+    out = tmp_path / "c"
+    res = run("compensate", chain / "params.json", "--export-c", out, "--sample-rate", 5000)
+    assert res.exit_code == 0, res.output
+    head = (out / "mbw_compensator.h").read_text()
+    assert "#define MBW_SAMPLE_RATE_HZ 5000.0" in head and "#define MBW_PREVIEW 0" in head
+    assert "parameters sha256" in head and (out / "mbw_compensator.c").exists()
+    assert_clean_error(run("compensate", chain / "params.json", "--export-c", tmp_path / "d", "-r", "fast"),
+                       "no --reference")
+    assert_clean_error(run("compensate", chain / "params.json", "--export-c", tmp_path / "e", "--compensator",
+                           "linear"), "bouc-wen or augmented")
+    (tmp_path / "file").write_text("")
+    assert_clean_error(run("compensate", chain / "params.json", "--export-c", tmp_path / "file"), "is a file")
+    assert_clean_error(run("compensate", chain / "params.json", "--export-c", tmp_path / "f", "-o",
+                           tmp_path / "r.mcap"), "exactly one of")
+    assert not (tmp_path / "e").exists() and not (tmp_path / "r.mcap").exists()
+    res = run("compensate", chain / "params.json", "--rig", "pt230_94_ideal", "-r", "fast", "-o",
+              tmp_path / "fast.mcap", "-q")
+    assert res.exit_code == 0, res.output
+    names = {e.name for e in read_recording(tmp_path / "fast.mcap").experiments}
+    assert names == {"lissajous_fast", "raster_fast", "lissajous_fast.linear", "raster_fast.linear"}
+
+
 def test_singular_D_on_the_command_line(tmp_path):
     from mbwpipe import BoucWenParams, save_params
 

@@ -106,3 +106,20 @@ def test_recording_without_anything_to_evaluate(ideal_rec):
     rec = Recording(ideal_rec.inputs, ideal_rec.outputs, (ideal_rec.experiment("multi_u"),), source="simulated")
     with pytest.raises(InputError, match="without its reference"):
         evaluate([("multi", rec)])
+
+
+def test_report_puts_the_compensators_side_by_side():
+    from mbwpipe.formats.metrics import Metrics
+    from mbwpipe.reports import metrics_markdown
+
+    def axes(x, y):
+        return {"x": {"rms_um": x, "max_um": x, "ref_range_um": 30.0, "rms_pct": x / 0.3, "max_pct": x / 0.3},
+                "y": {"rms_um": y, "max_um": y, "ref_range_um": 0.0, "rms_pct": None, "max_pct": None}}
+
+    tracking = {"lissajous_fast": {"bouc-wen": axes(0.5, 0.0), "linear": axes(1.7, 0.0),
+                                   "augmented": axes(0.05, 0.0)}}
+    md = metrics_markdown(Metrics(inputs=("x", "y"), outputs=("x", "y"), definitions="", tracking=tracking))
+    table = md.split("## Tracking by compensator")[1]
+    assert "| reference | axis | linear | bouc-wen | augmented | augmented / bouc-wen |" in table
+    assert "| lissajous_fast | x | 5.667 | 1.667 | 0.167 | 0.10 |" in table
+    assert "| lissajous_fast | y |" not in table  # the reference does not move on y

@@ -286,25 +286,11 @@ static int prefilter(double *st, const double *r, double *rs)
     return 1;
 }
 
-/* _creep_begin: per stage and output, the creep elements' part that does not depend on this sample */
-static void creep_begin(const double *st, double *agg)
-{
-    long long s, e;
-    int i;
-    for (s = 0; s < CI[CI_NST]; s++) {
-        const long long b = CI[CI_STG] + s * STAGE_INTS;
-        for (i = 0; i < N; i++) agg[s * N + i] = 0.0;
-        if (CI[b] == 1)
-            for (e = CI[b + 3]; e < CI[b + 3] + CI[b + 4]; e++)
-                agg[s * N + CI[CI[CI_ELAX] + e]] += CF[CI[CF_EL] + 2 * e + 1] * CF[CI[CF_EL] + 2 * e]
-                                                     * st[CI[ST_ACC] + e];
-    }
-}
-
 /* _chain: the augmented static output at u with state hc: x = D u, y, E = y - (D u - h), slopes dE */
-static void chain(double *st, const double *agg, const double *u, const double *hc, double *x, double *y,
-                  double *E, double *dE, int commit)
+static void chain(double *st, const double *u, const double *hc, double *x, double *y, double *E, double *dE,
+                  int commit)
 {
+    double *agg = st + CI[ST_AGG];
     long long s, e;
     int i, j;
     for (i = 0; i < N; i++) {
@@ -329,13 +315,17 @@ static void chain(double *st, const double *agg, const double *u, const double *
                     dE[slope + i] += g;
                 }
             }
-            if (commit)
+            if (commit) {
+                for (i = 0; i < N; i++) agg[s * N + i] = 0.0;
                 for (e = CI[b + 3]; e < CI[b + 3] + CI[b + 4]; e++) {
                     const long long ie = CI[CI[CI_ELAX] + e];
                     const double a = CF[CI[CF_EL] + 2 * e];
                     const double d = driver == 0 ? x[ie] : y[N + ie];
-                    st[CI[ST_ACC] + e] = a * st[CI[ST_ACC] + e] + (1.0 - a) * d;
+                    const double acc = a * st[CI[ST_ACC] + e] + (1.0 - a) * d;
+                    st[CI[ST_ACC] + e] = acc;
+                    agg[s * N + ie] += CF[CI[CF_EL] + 2 * e + 1] * a * acc;
                 }
+            }
         } else {
             const long long o = CI[CF_STG] + s * 2 * N;
             for (i = 0; i < N; i++) {
@@ -406,7 +396,7 @@ void mbw_init(mbw_compensator *c) { mbw_reset(c); }
 int mbw_step(mbw_compensator *c, const double *y_ref, double *u_out)
 {
     double *st = c->st;
-    double *agg = c->wk, *x = c->wk + WK_X, *y = c->wk + WK_Y, *E = c->wk + WK_E, *dE = c->wk + WK_DE;
+    double *x = c->wk + WK_X, *y = c->wk + WK_Y, *E = c->wk + WK_E, *dE = c->wk + WK_DE;
     double rs[N], hs[MAXD], ss[MAXD], h[MAXD], sg[MAXD], up[K], upp[K], uppp[K], u[K], v[K], w[K], cmd[K];
     double du[MAXD], J[K][K], xb[K], K0[N][K], Jh[N][K], sd[MAXD], hm[MAXD];
     const int exact = CI[CI_EXACT] != 0, effects = CI[CI_NST] > 0;
@@ -432,7 +422,6 @@ int mbw_step(mbw_compensator *c, const double *y_ref, double *u_out)
         dE[N + i] = 0.0;
     }
     for (j = 0; j < MF; j++) ss[j] = st[CI[ST_SG] + j];
-    if (effects) creep_begin(st, agg);
     /* first guess: the command extrapolated from the last three (exact), or the unit delay's command */
     for (j = 0; j < K; j++) {
         if (exact) {
@@ -451,7 +440,7 @@ int mbw_step(mbw_compensator *c, const double *y_ref, double *u_out)
         for (j = 0; j < MF; j++) sg[j] = ss[j];
         for (j = 0; j < K; j++) du[j] = u[j] - up[j];
         (void)general_step(h, sg, du); /* a step of megavolts leaves NaN: never with clamped commands */
-        if (effects) chain(st, agg, u, h, x, y, E, dE, 0);
+        if (effects && !last) chain(st, u, h, x, y, E, dE, 0); /* the last pass: E from the commit below */
         if (last) {
             clamped = 0;
             for (j = 0; j < K; j++) {
@@ -535,12 +524,12 @@ int mbw_step(mbw_compensator *c, const double *y_ref, double *u_out)
         st[CI[ST_UC] + K + j] = up[j];
         st[CI[ST_UC] + j] = u[j];
     }
+    for (j = 0; j < MF; j++) st[CI[ST_SG] + j] = sg[j];
+    if (effects) chain(st, u, h, x, y, E, dE, 1);
     for (i = 0; i < N; i++) {
         st[CI[ST_H] + i] = h[i];
         st[CI[ST_E] + i] = E[i];
     }
-    for (j = 0; j < MF; j++) st[CI[ST_SG] + j] = sg[j];
-    if (effects) chain(st, agg, u, h, x, y, E, dE, 1);
     return 1;
 }
 """
