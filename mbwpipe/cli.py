@@ -384,7 +384,10 @@ def compensate(
             write_recording(export, command_recording(params, refs[0].name, cmd, provenance))
         else:
             write_command_csv(export, cmd.t, cmd.U, params.inputs)
-        sat = f", {cmd.n_saturated} samples clamped to the limits" if cmd.n_saturated else ""
+        bw = int(cmd.info.get("n_bandwidth_saturated", 0))
+        sat = (f", {cmd.n_saturated} samples clamped to the limits" + (
+            f" ({bw} of them because the reference asks for more bandwidth than the amplifiers give within "
+            "their limits)" if bw else "")) if cmd.n_saturated else ""
         typer.echo(f"{export}: {cmd.U.shape[0]} commands for inputs {', '.join(params.inputs)}{sat}")
         return
     assert config is not None and output is not None
@@ -394,7 +397,9 @@ def compensate(
                   provenance=provenance | {"rig": config.name})
     _write_with_rrd(output, rrd, run)
     n_sat = sum(int(e.info.get("n_saturated", 0)) for e in run.experiments)
-    typer.echo(f"{output}: {len(run.experiments)} runs, {n_sat} saturated samples")
+    n_bw = sum(int(e.info.get("n_bandwidth_saturated", 0)) for e in run.experiments)
+    typer.echo(f"{output}: {len(run.experiments)} runs, {n_sat} saturated samples"
+               + (f" ({n_bw} of them for the amplifiers' bandwidth)" if n_bw else ""))
 
 
 def _export_c(params_file: Path, directory: Path, *, compensator: str, loop: str, pinv: bool, limit: float | None,
