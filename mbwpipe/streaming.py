@@ -36,6 +36,7 @@ from .model import BoucWenParams
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+UNIFORM_RTOL = 0.01  # sample intervals within this relative spread count as one
 
 
 @dataclass(frozen=True)
@@ -337,8 +338,18 @@ def stream_command(params: BoucWenParams, effects: Sequence[Mapping[str, Any]], 
     -------
     (ndarray, dict, dict)
         The commands, the counts (:attr:`Streaming.stats`) and the layout's description.
+
+    Raises
+    ------
+    InputError
+        Effects with a reference whose sample intervals differ by more than 1 %.
     """
     rate = (t.size - 1) / max(float(t[-1] - t[0]), 1e-12) if t.size > 1 else 1.0
+    if effects and t.size > 2:
+        dt = np.diff(t)
+        if not (np.all(dt > 0) and np.ptp(dt) <= UNIFORM_RTOL * np.median(dt)):
+            raise InputError("the augmented compensator's filters (creep, modes, amplifiers) are discretised for "
+                             "one sample interval: give the reference on a uniform time grid")
     comp = Streaming(params, effects, sample_rate_hz=rate, options=options)
     U = comp.block(R)
     tail = comp.flush()

@@ -146,6 +146,9 @@ def test_streaming_refuses_bad_blocks_and_two_dynamics_tables(model):
         Streaming(model, EFFECTS + (EFFECTS[4],), sample_rate_hz=1e4)
     with pytest.raises(InputError, match="sample rate"):
         Streaming(model, EFFECTS, sample_rate_hz=0.0)
+    t = np.cumsum(np.r_[0.0, np.full(99, 1e-4)]) ** 1.2  # a stretched grid
+    with pytest.raises(InputError, match="uniform time grid"):
+        feedforward(model, t, np.zeros((100, 3)), CompensateOptions(compensator="augmented", effects=EFFECTS))
     # the effects' own checks come through
     with pytest.raises(InputError, match="augmented model"):
         Streaming(model, ({"type": "creep", "axes": ["w"]},), sample_rate_hz=1e4)
