@@ -918,10 +918,11 @@ def stream_source(n: int, k: int) -> str:
         L.append(f"{ind}    u{j} = 3.0 * (up{j} - upp{j}) + uppp{j}")
         L += _clip(f"u{j}", j, ind + "    ")
     L += [f"{ind}its = maxit if exact else 1", f"{ind}conv = not exact", f"{ind}last = not exact",
-          f"{ind}fp = 0", f"{ind}bw = False", f"{ind}res0 = 1e300"]
+          f"{ind}fp = 0", f"{ind}bw = False", f"{ind}res0 = 1e300", f"{ind}skip = False", f"{ind}nw = False"]
     L.append(f"{ind}while True:")
     ind2 = ind + "    "
-    L += _step_to_command(n, k, m, ind2)
+    L.append(f"{ind2}if not skip:")
+    L += _step_to_command(n, k, m, ind2 + "    ")
     L.append(f"{ind2}if effects and not last:  # the last pass needs no E (the commit below computes it)")
     L += [f"{ind2}    wk[{j}] = u{j}" for j in range(k)]
     L += [f"{ind2}    wk[{k + i}] = h{i}" for i in range(n)]
@@ -941,6 +942,7 @@ def stream_source(n: int, k: int) -> str:
         L.append(f"{ind3}    clamped = True")
     L.append(f"{ind3}if clamped and not bw:")
     L.append(f"{ind3}    bw = True")
+    L.append(f"{ind3}    skip = False")
     L.append(f"{ind3}    continue")
     L.append(f"{ind3}break")
     L += [f"{ind2}nit += 1", f"{ind2}fp += 1"]
@@ -950,7 +952,8 @@ def stream_source(n: int, k: int) -> str:
         terms = " + ".join(f"P{j}_{i} * (r{i}_ + h{i} - E{i})" for i in range(n))
         L.append(f"{ind2}w{j} = {terms}")
         L.append(f"{ind2}res = max(res, abs(w{j} - u{j}))")
-    L.append(f"{ind2}if res < res0:")
+    L.append(f"{ind2}nw = res < res0")
+    L.append(f"{ind2}if nw:")
     L += _newton(n, k, m, ind2 + "    ")
     L.append(f"{ind2}else:")
     L += [f"{ind2}    v{j} = w{j}" for j in range(k)]
@@ -959,11 +962,22 @@ def stream_source(n: int, k: int) -> str:
     L.append(f"{ind2}diff = 0.0")
     for j in range(k):
         L += _clip(f"v{j}", j, ind2)
-        L.append(f"{ind2}diff = max(diff, abs(v{j} - u{j}))")
+        L.append(f"{ind2}d{j} = v{j} - u{j}")
+        L.append(f"{ind2}diff = max(diff, abs(d{j}))")
         L.append(f"{ind2}u{j} = v{j}")
     L.append(f"{ind2}if diff <= tol:")
     L.append(f"{ind2}    conv = True")
     L.append(f"{ind2}    last = True")
+    # the last Newton correction (at most tol) taken into the state by the step's Jacobian instead of another
+    # step: the difference is of the order of the Jacobian's error times tol (~1e-12 µm)
+    L.append(f"{ind2}    if nw:")
+    L.append(f"{ind2}        skip = True")
+    for i in range(n):
+        terms = " + ".join(f"J{i}_{j} * d{j}" for j in range(k))
+        L.append(f"{ind2}        h{i} += {terms}")
+    for j in range(m):
+        L.append(f"{ind2}        if sg{j} * h{j} < 0.0:")
+        L.append(f"{ind2}            sg{j} = -sg{j}")
     L.append(f"{ind2}elif fp >= its:")
     L.append(f"{ind2}    last = True")
     L.append(f"{ind}if not exact:")

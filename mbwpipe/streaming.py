@@ -240,6 +240,33 @@ class Streaming:
         self._u1 = np.zeros((1, params.n_inputs))
         self._fed = False
 
+    @classmethod
+    def from_file(cls, path: Any, *, sample_rate_hz: float, options: Any = None) -> Streaming:
+        """The compensator of a parameter file: augmented where it carries effects (from diagnose), else classical.
+
+        Parameters
+        ----------
+        path : path-like
+            A parameter file (``mbwpipe.params``).
+        sample_rate_hz : float
+            Sample rate of the reference, Hz.
+        options : CompensateOptions, optional
+            Limits, loop, tolerance, pseudo-inverse.
+
+        Returns
+        -------
+        Streaming
+
+        Raises
+        ------
+        FormatError, InputError
+            An unreadable parameter file, or one the compensator refuses.
+        """
+        from .formats.params import read_params_file
+
+        doc = read_params_file(path)
+        return cls(doc.params, doc.effects, sample_rate_hz=sample_rate_hz, options=options)
+
     @property
     def delay_s(self) -> float:
         """The commands' delay behind the reference, s (``preview`` samples)."""

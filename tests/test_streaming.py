@@ -138,6 +138,17 @@ def test_bandwidth_saturation_is_reported_not_silent(model):
         feedforward(model, t, R, CompensateOptions(**{**opts.__dict__, "stop_on_saturation": True}))
 
 
+def test_streaming_from_a_parameter_file(model, tmp_path):
+    from mbwpipe.formats.params import ParamsFile, save_params
+
+    save_params(tmp_path / "aug.json", ParamsFile(model, effects=EFFECTS))
+    save_params(tmp_path / "plain.json", model)
+    aug = Streaming.from_file(tmp_path / "aug.json", sample_rate_hz=1e4)
+    plain = Streaming.from_file(tmp_path / "plain.json", sample_rate_hz=1e4)
+    assert aug.preview == 2 and plain.preview == 0 and aug.delay_s == pytest.approx(2e-4)
+    assert set(aug.layout.info["inverted"]) == {"creep", "asymmetry", "dynamics"} and plain.layout.info["inverted"] == []
+
+
 def test_streaming_refuses_bad_blocks_and_two_dynamics_tables(model):
     comp = Streaming(model, EFFECTS, sample_rate_hz=1e4)
     with pytest.raises(InputError, match=r"\(b, 3\)"):
