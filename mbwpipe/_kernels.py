@@ -807,7 +807,9 @@ def _newton(n: int, k: int, m: int, ind: str) -> list[str]:
     ``dh(1)/du = (I - M/2) K0 + O(|M|^2)`` with ``K0_ij = A_ij - B_ij sign(du_j) hm_j - Gamma_ij |hm_j|``
     (j < m; A_ij alone for the inputs without a fed-back state) at the step's mid state ``hm``.  The
     effects add ``dE_i/du_j = fx_i D_ij + fy_i (D - dh/du)_ij`` (slopes from the chain), so ``F' = I - P K``
-    with ``K = (1 + fy) dh/du - (fx + fy) D``; solved with :func:`mbwpipe._stream._solve`."""
+    with ``K = (1 + fy) dh/du - (fx + fy) D``; solved with :func:`mbwpipe._stream._solve`.  A command at its
+    limit whose fixed-point image lies beyond it is held there (its row of the system: u_a = lim), so that the
+    others converge with it clamped."""
     L: list[str] = []
     for j in range(m):
         L.append(f"{ind}sd{j} = 1.0 if du{j} > 0.0 else (-1.0 if du{j} < 0.0 else 0.0)")
@@ -826,6 +828,10 @@ def _newton(n: int, k: int, m: int, ind: str) -> list[str]:
                                for i in range(n))
             L.append(f"{ind}xJ[{a}, {b}] = {1.0 if a == b else 0.0!r} - ({terms})")
         L.append(f"{ind}xb[{a}] = u{a} - w{a}")
+        # a command held at its limit by a fixed point beyond it stays there: its row becomes u_a = lim
+        L.append(f"{ind}if (u{a} >= lim{a} and w{a} >= lim{a}) or (u{a} <= -lim{a} and w{a} <= -lim{a}):")
+        L += [f"{ind}    xJ[{a}, {b}] = {1.0 if a == b else 0.0!r}" for b in range(k)]
+        L.append(f"{ind}    xb[{a}] = 0.0")
     L.append(f"{ind}if _solve(xJ, xb, {k}):")
     L += [f"{ind}    v{j} = u{j} - xb[{j}]" for j in range(k)]
     L.append(f"{ind}else:")

@@ -64,6 +64,8 @@ def test_amplifier_limits_are_never_exceeded(ideal_rig):
     cmd = feedforward(p, refs[0].t, refs[0].R, CompensateOptions(limit_v=250.0))
     assert cmd.n_saturated > 0
     assert np.max(np.abs(cmd.U)) <= 250.0
+    # the clamped command held at its limit, the others converge beside it (not the iteration cap)
+    assert cmd.n_unconverged == 0 and cmd.mean_iterations < 5
     lin = feedforward(p, refs[0].t, refs[0].R, CompensateOptions(compensator="linear", limit_v=100.0))
     assert lin.n_saturated > 0 and np.max(np.abs(lin.U)) <= 100.0
 

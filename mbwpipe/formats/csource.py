@@ -494,6 +494,13 @@ int mbw_step(mbw_compensator *c, const double *y_ref, double *u_out)
                     J[a][b] = (a == b ? 1.0 : 0.0) - acc;
                 }
                 xb[a] = u[a] - w[a];
+                {   /* a command held at its limit by a fixed point beyond it stays there */
+                    const double lim = CF[CI[CF_LIM] + a];
+                    if ((u[a] >= lim && w[a] >= lim) || (u[a] <= -lim && w[a] <= -lim)) {
+                        for (b = 0; b < K; b++) J[a][b] = a == b ? 1.0 : 0.0;
+                        xb[a] = 0.0;
+                    }
+                }
             }
             if (solve(J, xb))
                 for (j = 0; j < K; j++) v[j] = u[j] - xb[j];
