@@ -11,7 +11,7 @@ MBW  := $(BIN)/mbwpipe
 .PHONY: paper
 paper: $(OUT)/report.md $(OUT)/gap.json views
 	@sed -n '/^## Table I/,/^Column/p' $(OUT)/report.md
-	@sed -n '/^## Tracking by compensator/,/^$$/p' $(OUT)/report.md | sed -n '5,$$p' 
+	@sed -n '/^| reference | axis | /,/^$$/p' $(OUT)/report.md
 	@sed -n '3p' $(OUT)/gap.md
 	@echo "paper pipeline done: report in $(OUT)/report.md, figures in $(OUT)/metrics.json, gap in $(OUT)/gap.md"
 
