@@ -259,6 +259,19 @@ def bench_streaming(tmp: Path) -> None:
         ns = float(out[0])
         line("  C export (cc -O2), mbw_step", f"{ns:.0f} ns", f"{t_block * 1e9:.0f} ns", t_block * 1e9 / ns,
              "printed (a real-time target's budget)")
+    # the modes on the core only (dynamics listed first): two passes
+    ref = fast(p)[0]
+    mode_first = (EVERY_EFFECT[4],) + EVERY_EFFECT[:4]
+    comp = Streaming(p, mode_first, sample_rate_hz=1e4, options=opts)
+    comp.block(ref.R[:10])
+
+    def run_two():
+        comp.reset()
+        comp.block(ref.R)
+
+    t_two = best_of(run_two, 3) / ref.t.size
+    line("streaming, modes on the core only", f"{t_two * 1e6:.3f} us", f"{t_block * 1e6:.3f} us", t_block / t_two,
+         "two passes (baseline: one pass, the paper's Lissajous)")
 
 
 def bench_suite() -> None:

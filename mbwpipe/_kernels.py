@@ -638,7 +638,7 @@ PATH_SIGNATURE = types.int64(_IN2, _IN2, _IN2, _IN2, _IN2, _IN1, _OUT2, _OUT2)
 _OUT1 = types.Array(types.float64, 1, "C")
 RUN_SIGNATURE = types.int64(_IN2, _IN2, _IN2, _IN2, _IN2, _OUT2, _OUT2, _OUT1, _OUT1, types.int64)
 _INT1 = types.Array(types.int64, 1, "C", readonly=True)
-STREAM_SIGNATURE = types.boolean(_INT1, _IN1, _OUT1, _IN2, _OUT2, types.Array(types.int64, 1, "C"))
+STREAM_SIGNATURE = types.boolean(_INT1, _IN1, _OUT1, _IN2, _OUT2, types.Array(types.int64, 1, "C"), _OUT2)
 _JIT_PATH = f"@njit(PATH_SIGNATURE, **{_NJIT!r})"
 _JIT_RUN = f"@njit(RUN_SIGNATURE, **{_NJIT!r})"
 _JIT_STREAM = f"@njit(STREAM_SIGNATURE, **{_NJIT!r})"
@@ -842,7 +842,7 @@ def _newton(n: int, k: int, m: int, ind: str) -> list[str]:
 def stream_source(n: int, k: int) -> str:
     """Python source of the streaming compensator for n outputs, k inputs (:mod:`mbwpipe._stream`).
 
-    ``comp(ci, cf, st, R, U, stats)``: for each reference sample, the pre-filtered reference r_s
+    ``comp(ci, cf, st, R, U, stats, Eo)``: for each reference sample, the pre-filtered reference r_s
     (the dynamics inverse, :func:`mbwpipe._stream._prefilter`; nothing is due in the first ``preview``
     samples: 0 V), then the command ``u = clip(P (r_s + h(u) - E(u)))`` (Eq. 17-18 with the effects E of
     the augmented model, :func:`mbwpipe._stream._chain`), ``h(u)`` the model state after moving from the
@@ -852,7 +852,9 @@ def stream_source(n: int, k: int) -> str:
     previous sample's state and effects are used (a unit delay).  Then the amplifiers' inverse, ``u_cmd =
     (u - a u_prev) / (1 - a)``, clamped to the limits (the model then steps to what the clamped command
     gives).  Every state is read from ``st`` and written back; ``stats`` (int64, 5) counts saturated
-    samples, those of them due to the amplifiers' bandwidth, unconverged samples, iterations, commands.
+    samples, those of them due to the amplifiers' bandwidth, unconverged samples, iterations, commands.  ``Eo``
+    (b, n), when it has a row per sample, receives the part of the effects acting after the modes at each
+    command (µm; a (1, n) array skips it).
 
     Parameters
     ----------
@@ -872,7 +874,7 @@ def stream_source(n: int, k: int) -> str:
     L.insert(L.index("from numba import njit") + 3, "from mbwpipe import _stream as S")
     L += [
         _JIT_STREAM,
-        "def comp(ci, cf, st, R, U, stats):",
+        "def comp(ci, cf, st, R, U, stats, Eo):",
         "    N = R.shape[0]",
         "    bad = False",
         f"    D = cf[ci[S.CF_D]:ci[S.CF_D] + {n * k}].reshape(({n}, {k}))",
@@ -904,11 +906,13 @@ def stream_source(n: int, k: int) -> str:
     L += _work(n, k, m)
     # the helpers' scratch (offsets as mbwpipe._stream.scratch): u, h, x, y, E, slopes
     L += [f"    rs = np.empty({n})", f"    xJ = np.empty(({k}, {k}))", f"    xb = np.empty({k})",
-          f"    wk = np.empty({k + 7 * n})"]
+          f"    wk = np.empty({k + 8 * n})", "    wEo = Eo.shape[0] == N"]
     L.append("    for q in range(N):")
     ind = "        "
     L.append(f"{ind}if not _prefilter(ci, cf, st, R[q], rs):")
     L += [f"{ind}    U[q, {j}] = 0.0" for j in range(k)]
+    L.append(f"{ind}    if wEo:")
+    L += [f"{ind}        Eo[q, {i}] = 0.0" for i in range(n)]
     L.append(f"{ind}    continue")
     for j in range(m):
         L.append(f"{ind}ss{j} = sg{j}")
@@ -1005,6 +1009,8 @@ def stream_source(n: int, k: int) -> str:
     L += [f"{ind}    wk[{k + i}] = h{i}" for i in range(n)]
     L.append(f"{ind}    _chain(ci, cf, st, wk, True)")
     L += [f"{ind}    E{i} = wk[{k + 4 * n + i}]" for i in range(n)]
+    L.append(f"{ind}if wEo:  # the part of E after the modes (0 without effects)")
+    L += [f"{ind}    Eo[q, {i}] = wk[{k + 7 * n + i}] if effects else 0.0" for i in range(n)]
     # the state back into st
     for j in range(k):
         L.append(f"    st[ouc + {j}] = up{j}")
@@ -1140,7 +1146,7 @@ def path_kernel(n: int, k: int):
 
 
 def stream_kernel(n: int, k: int):
-    """The compiled streaming compensator ``comp(ci, cf, st, R, U, stats)`` for shape (n, k); see
+    """The compiled streaming compensator ``comp(ci, cf, st, R, U, stats, Eo)`` for shape (n, k); see
     :func:`stream_source` and :mod:`mbwpipe._stream` for its arrays.
 
     Parameters

@@ -162,6 +162,50 @@ def invert(num: FloatArray, den: FloatArray) -> AxisInverse:
     return AxisInverse(zpet, causal_num, causal_den, du + 1)
 
 
+def _axis_modes(fx: Any, a: int) -> tuple[list[tuple[float, float, float]], float]:
+    """The modes (Hz, damping, weight) and the straight share of axis ``a`` of a ``dynamics`` effect."""
+    # as Dynamics.apply: a second mode of 0 Hz is left out, a first of 0 Hz passes its share straight
+    has2 = fx.mode2_hz is not None and fx.damping2 is not None and fx.weight2 is not None and fx.mode2_hz[a] > 0
+    w2 = float(fx.weight2[a]) if has2 else 0.0
+    w1 = float(fx.weight[a]) if fx.weight is not None else 1.0 - w2
+    second = (float(fx.mode2_hz[a]), float(fx.damping2[a]), w2) if has2 else (0.0, 0.0, 0.0)
+    modes = []
+    straight = 1.0 - w1 - w2
+    for f, z, w in ((float(fx.mode_hz[a]), float(fx.damping[a]), w1), second):
+        if f > 0 and w != 0:
+            modes.append((f, z, w))
+        else:
+            straight += w
+    return modes, straight
+
+
+def dynamics_transfers(fx: Any, n_outputs: int, dt: float) -> list[tuple[FloatArray, FloatArray] | None]:
+    """Per output, the modes of a built ``dynamics`` effect as one rational function in z^-1 (None: no mode).
+
+    Parameters
+    ----------
+    fx : mbwpipe.effects.Dynamics or None
+        The effect; None: no dynamics.
+    n_outputs : int
+        Number of outputs.
+    dt : float
+        Sample interval, s.
+
+    Returns
+    -------
+    list of (ndarray, ndarray) or None
+        Numerator and denominator per output.
+    """
+    out: list[tuple[FloatArray, FloatArray] | None] = [None] * n_outputs
+    if fx is None:
+        return out
+    for a, i in enumerate(fx.axes):
+        modes, straight = _axis_modes(fx, a)
+        if modes:
+            out[i] = axis_transfer(modes, straight, dt)
+    return out
+
+
 def dynamics_inverses(fx: Any, n_outputs: int, dt: float) -> list[AxisInverse]:
     """Per output, the preview inverse of a built ``dynamics`` effect (identity where it does not act).
 
@@ -178,25 +222,7 @@ def dynamics_inverses(fx: Any, n_outputs: int, dt: float) -> list[AxisInverse]:
     -------
     list of AxisInverse
     """
-    out = [IDENTITY] * n_outputs
-    if fx is None:
-        return out
-    for a, i in enumerate(fx.axes):
-        # as Dynamics.apply: a second mode of 0 Hz is left out, a first of 0 Hz passes its share straight
-        has2 = fx.mode2_hz is not None and fx.damping2 is not None and fx.weight2 is not None and fx.mode2_hz[a] > 0
-        w2 = float(fx.weight2[a]) if has2 else 0.0
-        w1 = float(fx.weight[a]) if fx.weight is not None else 1.0 - w2
-        second = (float(fx.mode2_hz[a]), float(fx.damping2[a]), w2) if has2 else (0.0, 0.0, 0.0)
-        modes = []
-        straight = 1.0 - w1 - w2
-        for f, z, w in ((float(fx.mode_hz[a]), float(fx.damping[a]), w1), second):
-            if f > 0 and w != 0:
-                modes.append((f, z, w))
-            else:
-                straight += w  # a mode of 0 Hz passes its share straight
-        if modes:
-            out[i] = invert(*axis_transfer(modes, straight, dt))
-    return out
+    return [IDENTITY if tf is None else invert(*tf) for tf in dynamics_transfers(fx, n_outputs, dt)]
 
 
 def amplifier_decays(fx: Any, n_inputs: int, dt: float) -> FloatArray:

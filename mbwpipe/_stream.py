@@ -38,7 +38,9 @@ CI_STG, CI_ELAX, CI_AXO = range(23, 26)
 # ci header: offsets into st
 ST_HIST, ST_V, ST_W, ST_H, ST_SG, ST_UC, ST_ACC, ST_E, ST_Q, ST_AGG = range(26, 36)
 HEADER = 36
-STAGE_INTS = 5  # per stage: type (1 creep, 2 asymmetry), driver (0 input, 1 output), power, first element, elements
+# per stage: type (1 creep, 2 asymmetry), driver (0 input, 1 output), power, first element, elements, and 1 when
+# it acts after the modes (listed after the dynamics table: the modes filter the core and the stages before it)
+STAGE_INTS = 6
 STATS = 5  # saturated samples, of which bandwidth-limited, unconverged samples, iterations, commands written
 
 
@@ -55,9 +57,9 @@ def scratch(n: int, k: int, n_stages: int) -> dict[str, int]:
     Returns
     -------
     dict
-        Offset of each part (``u``, ``hc``, ``x``, ``y``, ``E``, ``dE``) and the ``size``.
+        Offset of each part (``u``, ``hc``, ``x``, ``y``, ``E``, ``dE``, ``Ep``) and the ``size``.
     """
-    sizes = (("u", k), ("hc", n), ("x", n), ("y", 2 * n), ("E", n), ("dE", 2 * n))
+    sizes = (("u", k), ("hc", n), ("x", n), ("y", 2 * n), ("E", n), ("dE", 2 * n), ("Ep", n))
     out, pos = {}, 0
     for name, size in sizes:
         out[name] = pos
@@ -76,7 +78,7 @@ def _chain(ci, cf, st, wk, commit):  # pragma: no cover - compiled
     asymmetry stages run in the file's order; a creep stage adds ``agg + g d`` per output, with ``agg =
     sum_e w_e a_e acc_e`` over its elements (kept in ``st``) and ``g = sum_e w_e (1 - a_e)`` (in ``cf``);
     with ``commit`` the elements advance to this sample, ``acc = a acc + (1 - a) d``, and ``agg`` is renewed
-    for the next one.
+    for the next one.  ``Ep`` is the part of E from the stages acting after the modes.
     """
     n, k = ci[CI_N], ci[CI_K]
     u = wk[0:k]
@@ -85,6 +87,7 @@ def _chain(ci, cf, st, wk, commit):  # pragma: no cover - compiled
     y = wk[k + 2 * n:k + 4 * n]
     E = wk[k + 4 * n:k + 5 * n]
     dE = wk[k + 5 * n:k + 7 * n]
+    Ep = wk[k + 7 * n:k + 8 * n]
     oD, ocg, oel, oax, oacc, oagg = ci[CF_D], ci[CF_CG], ci[CF_EL], ci[CI_ELAX], ci[ST_ACC], ci[ST_AGG]
     for i in range(n):
         acc = 0.0
@@ -94,9 +97,10 @@ def _chain(ci, cf, st, wk, commit):  # pragma: no cover - compiled
         y[i] = acc - hc[i]
         dE[i] = 0.0
         dE[n + i] = 0.0
+        Ep[i] = 0.0
     for s in range(ci[CI_NST]):
         b = ci[CI_STG] + s * STAGE_INTS
-        kind, driver, power = ci[b], ci[b + 1], ci[b + 2]
+        kind, driver, power, post = ci[b], ci[b + 1], ci[b + 2], ci[b + 5]
         slope = 0 if driver == 0 else n
         if kind == 1:  # creep, driven by (D u)_i or by y_i before this stage
             for i in range(n):
@@ -105,8 +109,11 @@ def _chain(ci, cf, st, wk, commit):  # pragma: no cover - compiled
                 g = cf[ocg + s * n + i]
                 if g != 0.0 or st[oagg + s * n + i] != 0.0:
                     d = x[i] if driver == 0 else y[n + i]
-                    y[i] += st[oagg + s * n + i] + g * d
+                    part = st[oagg + s * n + i] + g * d
+                    y[i] += part
                     dE[slope + i] += g
+                    if post:
+                        Ep[i] += part
             if commit:
                 for i in range(n):
                     st[oagg + s * n + i] = 0.0
@@ -125,11 +132,14 @@ def _chain(ci, cf, st, wk, commit):  # pragma: no cover - compiled
                     sc = cf[o + 2 * i + 1]
                     d = (x[i] if driver == 0 else y[i]) / sc
                     if power == 2:
-                        y[i] += c * sc * d * d
+                        part = c * sc * d * d
                         dE[slope + i] += 2.0 * c * d
                     else:
-                        y[i] += c * sc * abs(d) * d * d
+                        part = c * sc * abs(d) * d * d
                         dE[slope + i] += 3.0 * c * abs(d) * d
+                    y[i] += part
+                    if post:
+                        Ep[i] += part
     for i in range(n):
         E[i] = y[i] - (x[i] - hc[i])
 

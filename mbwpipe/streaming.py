@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import _stream as S
 from ._kernels import stream_kernel
-from ._preview import MAX_ORDER, amplifier_decays, dynamics_inverses
+from ._preview import MAX_ORDER, amplifier_decays, dynamics_inverses, dynamics_transfers
 from .effects import REFERENCE_V, Asymmetry, Creep, Dynamics
 from .errors import InputError
 from .model import BoucWenParams
@@ -52,9 +52,13 @@ class Layout:
     st0 : ndarray of float64
         The state at rest (before the first sample).
     preview : int
-        Samples of the future the dynamics inverse reads (the stream's delay).
+        Samples of the future the dynamics inverse reads: one pass's delay.
     info : dict
         JSON-serialisable description (effects inverted, preview, sample rate).
+    after_modes : ndarray, shape (n, 2, MAX_ORDER + 1), optional
+        When the file lists creep or asymmetry after the dynamics (the modes filter the core and the stages
+        before them only): per output the numerator and denominator of G - 1 in z^-1, for the second pass
+        (:class:`Streaming`); None otherwise.
     """
 
     ci: IntArray
@@ -62,6 +66,12 @@ class Layout:
     st0: FloatArray
     preview: int
     info: dict[str, Any]
+    after_modes: FloatArray | None = None
+
+    @property
+    def passes(self) -> int:
+        """1, or 2 when stages act after the modes."""
+        return 1 if self.after_modes is None else 2
 
 
 def _augmented_effects(params: BoucWenParams, tables: Sequence[Mapping[str, Any]], rate_hz: float) -> list[Any]:
@@ -117,12 +127,19 @@ def build_layout(params: BoucWenParams, tables: Sequence[Mapping[str, Any]], *, 
     L = max(inv.preview for inv in inverses)
     F = L + 2
     Q = MAX_ORDER
-    stages: list[tuple[int, int, int, int, int]] = []
+    stages: list[tuple[int, int, int, int, int, int]] = []
+    # stages listed after the dynamics act after the modes (input-driven ones: the second pass takes them out
+    # of the modes' filtering); output-driven ones there are taken as before the modes
+    dyn_at = next((i for i, e in enumerate(fx) if isinstance(e, Dynamics)), len(fx))
+    after: list[str] = []
     stage_f: list[float] = []
     el_axis: list[int] = []
     el_f: list[float] = []
     creep_g: list[float] = []  # per stage and output: sum of w (1 - a) over its creep elements
-    for e in fx:
+    for pos_fx, e in enumerate(fx):
+        post = int(pos_fx > dyn_at and getattr(e, "driver", "input") == "input")
+        if pos_fx > dyn_at and not isinstance(e, Dynamics):
+            after.append(e.name if post else f"{e.name} (output-driven: taken before the modes)")
         if isinstance(e, Creep):
             e0 = len(el_axis)
             taus = np.asarray(e.time_constants_s, dtype=np.float64)
@@ -132,7 +149,7 @@ def build_layout(params: BoucWenParams, tables: Sequence[Mapping[str, Any]], *, 
                 for ell in range(taus.size):
                     el_axis.append(i)
                     el_f += [float(decays[ell]), float(w[ell])]
-            stages.append((1, 0 if e.driver == "input" else 1, 0, e0, len(el_axis) - e0))
+            stages.append((1, 0 if e.driver == "input" else 1, 0, e0, len(el_axis) - e0, post))
             stage_f += [0.0] * (2 * n)
             g = np.zeros(n)
             for e_ in range(e0, len(el_axis)):
@@ -143,7 +160,7 @@ def build_layout(params: BoucWenParams, tables: Sequence[Mapping[str, Any]], *, 
             for a, i in enumerate(e.axes):
                 coef[i] = (float(e.even_fraction[a]), float(np.sum(np.abs(params.D[i]))) * REFERENCE_V)
             coef[coef[:, 1] == 0, 0] = 0.0  # an output no input moves has no even part
-            stages.append((2, 0 if e.driver == "input" else 1, int(e.power), 0, 0))
+            stages.append((2, 0 if e.driver == "input" else 1, int(e.power), 0, 0, post))
             stage_f += coef.ravel().tolist()
             creep_g += [0.0] * n
     blocks_f: list[tuple[str, Any]] = [
@@ -190,11 +207,25 @@ def build_layout(params: BoucWenParams, tables: Sequence[Mapping[str, Any]], *, 
                          ("hist", "v", "w", "h", "sg", "uc", "acc", "E", "q", "agg")):
         header[idx] = st_off[name]
     ci = np.concatenate([header, np.asarray(ci_tail, dtype=np.int64)])
-    info = {"sample_rate_hz": float(sample_rate_hz), "preview_samples": int(L),
+    after_modes = None
+    if dynamics is not None and any(stage[5] for stage in stages):
+        after_modes = np.zeros((n, 2, Q + 1))
+        for i, tf in enumerate(dynamics_transfers(dynamics, n, dt)):
+            after_modes[i, 1, 0] = 1.0
+            if tf is not None:
+                num, den = tf
+                after_modes[i, 0, :num.size] += num
+                after_modes[i, 0, :den.size] -= den
+                after_modes[i, 1, :den.size] = den
+    where = ("the modes act on the whole output" if not after else
+             "stages after the modes: " + ", ".join(after) + (
+                 "; a second pass takes (G - 1) of their part out of the reference" if after_modes is not None
+                 else ""))
+    info = {"sample_rate_hz": float(sample_rate_hz), "preview_samples": int(L) * (1 if after_modes is None else 2),
             "inverted": [e.name for e in fx],
             "dynamics_inverse": ("preview (zero-phase-error tracking of the zeros near -1 or outside the unit "
-                                 "circle), modes inverted as the last stage" if dynamics is not None else "none")}
-    return Layout(ci, cf, st0, L, info)
+                                 "circle); " + where if dynamics is not None else "none")}
+    return Layout(ci, cf, st0, L, info, after_modes)
 
 
 class Streaming:
@@ -232,13 +263,21 @@ class Streaming:
         self.layout = build_layout(params, effects, sample_rate_hz=sample_rate_hz,
                                    P=inverse_gain(params.D, pinv=opts.pinv), limit_v=_limits(opts, params.n_inputs),
                                    exact=opts.loop == "exact", max_iter=opts.max_iter, tol_v=opts.tol_v)
-        self.preview = self.layout.preview
+        self.preview = self.layout.preview * self.layout.passes
         self._kernel = stream_kernel(params.n_outputs, params.n_inputs)
+        n = params.n_outputs
         self._state = self.layout.st0.copy()
         self._stats = np.zeros(S.STATS, dtype=np.int64)
-        self._r1 = np.zeros((1, params.n_outputs))  # the last reference sample fed (flush holds it)
+        self._r1 = np.zeros((1, n))  # the last reference sample fed (flush holds it)
         self._u1 = np.zeros((1, params.n_inputs))
+        self._no_e = np.zeros((1, n))  # the kernel's output of the effects after the modes, not wanted
         self._fed = False
+        if self.layout.passes == 2:  # the second pass: its own engine state, G - 1's, the reference delayed
+            self._state1 = self.layout.st0.copy()
+            self._stats1 = np.zeros(S.STATS, dtype=np.int64)
+            self._zi = np.zeros((n, MAX_ORDER))
+            self._rdelay = np.zeros((self.layout.preview, n))
+            self._fed_count = 0
 
     @classmethod
     def from_file(cls, path: Any, *, sample_rate_hz: float, options: Any = None) -> Streaming:
@@ -284,6 +323,44 @@ class Streaming:
         self._state[:] = self.layout.st0
         self._stats[:] = 0
         self._fed = False
+        if self.layout.passes == 2:
+            self._state1[:] = self.layout.st0
+            self._stats1[:] = 0
+            self._zi[:] = 0.0
+            self._rdelay[:] = 0.0
+            self._fed_count = 0
+
+    def _run(self, R: FloatArray, U: FloatArray) -> None:
+        """Feed the rows of ``R`` (b, n) µm, write the commands due into ``U`` (b, k) V."""
+        lay = self.layout
+        if lay.passes == 1:
+            self._kernel(lay.ci, lay.cf, self._state, R, U, self._stats, self._no_e)
+            return
+        # pass 1: the compensator that has the modes act on everything, and the part E1 of the effects after
+        # the modes at its commands; pass 2: the same on r + (G - 1) E1, so that G w + E = r (E ~ E1)
+        from scipy.signal import lfilter
+
+        b, L = R.shape[0], lay.preview
+        U1 = np.empty_like(U)
+        E1 = np.empty_like(R)
+        self._kernel(lay.ci, lay.cf, self._state1, R, U1, self._stats1, E1)
+        first = min(b, max(0, L - self._fed_count))  # rows whose pass-1 command is due
+        self._fed_count += b
+        buf = np.concatenate([self._rdelay, R])  # the reference L samples back, then this block
+        R2 = np.ascontiguousarray(buf[first:b])
+        if L:
+            self._rdelay[:] = buf[-L:]
+        if first == b:  # nothing due from pass 1 yet (lfilter of no sample would not keep its state)
+            U[:] = 0.0
+            return
+        for i in range(R.shape[1]):
+            num, den = lay.after_modes[i]  # type: ignore[index]
+            corr, self._zi[i] = lfilter(num, den, E1[first:, i], zi=self._zi[i])
+            R2[:, i] += corr
+        U[:first] = 0.0
+        U2 = np.empty((b - first, U.shape[1]))
+        self._kernel(lay.ci, lay.cf, self._state, R2, U2, self._stats, self._no_e)
+        U[first:] = U2
 
     def step(self, y_ref: ArrayLike) -> FloatArray:
         """The command (k,) V due after the reference sample ``y_ref`` (n,) µm.
@@ -299,7 +376,7 @@ class Streaming:
             The command for the sample ``preview`` steps earlier, V.
         """
         self._r1[0] = y_ref
-        self._kernel(self.layout.ci, self.layout.cf, self._state, self._r1, self._u1, self._stats)
+        self._run(self._r1, self._u1)
         self._fed = True
         return self._u1[0].copy()
 
@@ -326,7 +403,7 @@ class Streaming:
         if Ra.ndim != 2 or Ra.shape[1] != n or not np.all(np.isfinite(Ra)):
             raise InputError(f"a block of reference samples must be (b, {n}) finite values in µm")
         U = np.empty((Ra.shape[0], self.params.n_inputs))
-        self._kernel(self.layout.ci, self.layout.cf, self._state, Ra, U, self._stats)
+        self._run(Ra, U)
         if Ra.shape[0]:
             self._r1[0] = Ra[-1]
             self._fed = True

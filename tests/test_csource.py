@@ -15,7 +15,7 @@ from mbwpipe.formats.csource import write_c
 from mbwpipe.references import fast, lissajous
 
 from .conftest import rect_rig
-from .test_streaming import EFFECTS
+from .test_streaming import EFFECTS, MODE_FIRST
 
 CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
 pytestmark = pytest.mark.skipif(CC is None, reason="no C compiler (cc, gcc or clang) on this machine")
@@ -69,6 +69,18 @@ def test_c_export_equals_the_streaming_compensator_with_every_effect(tmp_path, i
     assert np.max(np.abs(U_c - U_py)) <= 1e-9
     assert np.max(np.abs(U_py)) > 50.0  # a real workout, not zeros
     assert stats[4] == comp.stats["commands"] and stats[2] == 0
+
+
+def test_c_export_of_the_two_passes(tmp_path, ideal_rig):
+    """Creep and asymmetry after the modes: both passes, G - 1 and the delayed reference in C too."""
+    p = ideal_rig.params
+    comp = Streaming(p, MODE_FIRST, sample_rate_hz=1e4, options=CompensateOptions(limit_v=250.0))
+    R = np.concatenate([r.R for r in fast(p, duration_s=0.1)])
+    U_py = comp.block(R)
+    U_c, stats = run_c(tmp_path, comp, R)
+    assert comp.preview == 4 and "#define MBW_PASSES 2" in (tmp_path / "mbw_compensator.h").read_text()
+    assert np.max(np.abs(U_c - U_py)) <= 1e-9 and np.max(np.abs(U_py)) > 50.0
+    assert stats[4] == comp.stats["commands"]
 
 
 @pytest.mark.parametrize("shape", [(3, 2), (2, 3)])

@@ -357,10 +357,13 @@ def test_augmented_compensator_beats_the_classical_on_the_realistic_rig(realisti
     rig, rec, params = realistic_rig, realistic_rec, realistic_fit.params
     d = diagnose(rec, params)
     assert {e["type"] for e in d.effects} & {"creep", "asymmetry"}
-    refs = builtin("paper", params)
+    refs = builtin("paper", params) + builtin("fast", params)
     classical = run_log(params, refs, rig, CompensateOptions(), baseline=None)
     augmented = run_log(d.params, refs, rig, CompensateOptions(compensator="augmented", effects=d.effects),
                         baseline=None)
+    # the rig filters its hysteresis core only by the modes (dynamics first in its file): diagnose says so
+    assert d.gap.augmented["refit"]["modes"].startswith("on the core only")
+    assert [e["type"] for e in d.effects][0] == "dynamics"
     m = evaluate([("char", rec), ("classical", classical), ("augmented", augmented)])
     for axis in ("x", "y", "z"):
         assert m.after["augmented"]["hysteresis"][axis]["ratio_pct"] < \
@@ -370,6 +373,11 @@ def test_augmented_compensator_beats_the_classical_on_the_realistic_rig(realisti
     lis = m.tracking["lissajous"]
     for axis in ("x", "y"):
         assert lis["augmented"][axis]["rms_pct"] < 0.5 * lis["bouc-wen"][axis]["rms_pct"]
+    # at scan rates (issue 13): within 0.3 % of range and a third of the classical error
+    for name in ("lissajous_fast", "raster_fast"):
+        fast_run = m.tracking[name]
+        assert fast_run["augmented"]["x"]["rms_pct"] < 0.3
+        assert fast_run["augmented"]["x"]["rms_pct"] < fast_run["bouc-wen"]["x"]["rms_pct"] / 3
 
 
 def test_augmented_compensator_needs_effects(ideal_rig):

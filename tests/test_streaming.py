@@ -101,13 +101,17 @@ def test_the_compensator_inverts_its_own_model_at_scan_rates(model):
         assert np.sqrt(np.mean((Yc - ref.R) ** 2)) > 0.005 * rng  # what the effects cost uncompensated
 
 
+def rig_with(tables):
+    """The ideal rig's text with these ``[[effects]]`` tables, in this order."""
+    body = "\n".join(
+        "[[effects]]\n" + "\n".join(f"{k} = {v!r}".replace("'", '"') for k, v in t.items()) for t in tables)
+    return (ROOT / "mbwpipe" / "rigs" / "pt230_94_ideal.toml").read_text() + "\n" + body
+
+
 def test_a_simulated_rig_driven_sample_by_sample(model):
     """A real-time loop: each reference sample in, the command out, onto the rig (the commands delayed by L)."""
     tables = EFFECTS[:2] + EFFECTS[4:]
-    body = "\n".join(
-        "[[effects]]\n" + "\n".join(f"{k} = {v!r}".replace("'", '"') for k, v in t.items()) for t in tables)
-    text = (ROOT / "mbwpipe" / "rigs" / "pt230_94_ideal.toml").read_text() + "\n" + body
-    rig = SimulatedRig(parse_rig(text))
+    rig = SimulatedRig(parse_rig(rig_with(tables)))
     rate = 10_000.0
     ref = fast(model, rate_hz=rate, duration_s=0.2)[0]
     comp = Streaming(model, tables, sample_rate_hz=rate, options=CompensateOptions(limit_v=250.0))
@@ -121,6 +125,34 @@ def test_a_simulated_rig_driven_sample_by_sample(model):
     cls = feedforward(model, ref.t, ref.R, CompensateOptions(limit_v=250.0))
     e_cls = rig.run(ref.t, cls.U, rng=np.random.default_rng(0)).Y - ref.R
     assert np.sqrt(np.mean(err[:, :2] ** 2)) < np.sqrt(np.mean(e_cls[:, :2] ** 2)) / 3
+
+
+# the realistic rig's order: the modes filter the core only, creep and asymmetry are added after them
+MODE_FIRST = (EFFECTS[4], EFFECTS[0], EFFECTS[1])
+
+
+def test_stages_after_the_modes_take_a_second_pass(model):
+    """Dynamics listed before creep and asymmetry: pass 2 runs on r + (G - 1) E1, so that G w + E = r."""
+    rig = SimulatedRig(parse_rig(rig_with(MODE_FIRST)))
+    ref = fast(model, duration_s=0.2)[0]
+
+    def rms(tables):
+        cmd = feedforward(model, ref.t, ref.R, CompensateOptions(compensator="augmented", effects=tables,
+                                                                 limit_v=250.0))
+        y = rig.run(ref.t, cmd.U, rng=np.random.default_rng(0)).Y
+        return float(np.sqrt(np.mean((y - ref.R)[:, :2] ** 2))), cmd
+
+    two_pass, cmd = rms(MODE_FIRST)
+    modes_last, _ = rms((EFFECTS[0], EFFECTS[1], EFFECTS[4]))  # the same effects, the modes taken last
+    assert "second pass" in cmd.info["dynamics_inverse"] and cmd.info["preview_samples"] == 4
+    assert two_pass < 0.001 * 30.0 and two_pass < modes_last / 5
+    # the stream carries both passes: steps, blocks and the offline export agree
+    comp = Streaming(model, MODE_FIRST, sample_rate_hz=1e4, options=CompensateOptions(limit_v=250.0))
+    steps = np.concatenate([np.array([comp.step(r) for r in ref.R]), comp.flush()])
+    comp.reset()
+    blocks = np.concatenate([comp.block(ref.R[i:i + 53]) for i in range(0, ref.R.shape[0], 53)] + [comp.flush()])
+    np.testing.assert_array_equal(steps, blocks)
+    assert np.max(np.abs(steps[4:] - cmd.U)) <= 1e-9
 
 
 def test_bandwidth_saturation_is_reported_not_silent(model):

@@ -60,7 +60,7 @@ from ..model import BoucWenParams
 from .candidates import CANDIDATES, build
 from .heldout import SPLIT_FRACTION, augmented, heldout, structure
 from .records import linear_core, noise_floor, records
-from .refit import Layout, Problem, better_start, budgets, refit_model, without_effects
+from .refit import Layout, Problem, better_start, budgets, modes_first, modes_last, refit_model, without_effects
 from .selection import ADD_FLOOR, ADD_FRACTION, DRIFT, STRUCTURED, select
 from .where import localise
 
@@ -157,8 +157,14 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
     problem = problems[DRIFT in chosen]
     everything = list(range(len(units)))
     linear = Layout(lin_params if chosen else params, lin_effects, problem.rate_hz)
-    layout, (start_cost, _) = better_start(problem, everything, [
-        linear, Layout(params, without_effects(linear.tables), problem.rate_hz)])
+    starts = [linear, Layout(params, without_effects(linear.tables), problem.rate_hz)]
+    # where the modes are, a structure the linear fit does not settle: on the whole output (the modes last, as
+    # the mechanics would filter the whole strain) or on the hysteresis core only (the modes first, creep and
+    # asymmetry added after them); the same parameters, so the better start decides
+    core_only = modes_first(linear.tables)
+    if core_only != linear.tables:
+        starts.append(Layout(linear.params, core_only, problem.rate_hz))
+    layout, (start_cost, *_) = better_start(problem, everything, starts)
     say("how far: the augmented model refitted by nonlinear least squares")
     full_evals, fold_evals = budgets(problem.entries(everything), layout.size, problem.work)
     full = refit_model(problem, layout, everything, max_nfev=full_evals if chosen else 1)
@@ -180,7 +186,14 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
                    "note": "the Bouc-Wen parameters and the chosen effects' parameters refitted together by "
                            "nonlinear least squares (Levenberg-Marquardt on the simulated residual, from the "
                            "linearised fit, or from the classical model when that is closer) on every record",
-                   "refit": {"chi2_linear_start": start_cost, "start": "linear" if layout is linear else "classical",
+                   "refit": {"chi2_linear_start": start_cost,
+                             "start": "linear" if layout is linear else (
+                                 "classical" if layout is starts[1] else "linear, the modes on the core only"),
+                             "modes": ("on the core only (creep and asymmetry after them)"
+                                       if any(t["type"] == "dynamics" for t in layout.tables)
+                                       and layout.tables == modes_first(layout.tables)
+                                       and modes_first(layout.tables) != modes_last(layout.tables)
+                                       else "on the whole output"),
                              "chi2": 2 * full.result.cost,
                              "samples": int(full.result.fun.size), "evaluations": full.result.nfev,
                              "jacobians": full.result.njev, "converged": bool(full.result.converged),

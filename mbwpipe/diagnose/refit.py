@@ -209,6 +209,40 @@ def budgets(rows: int, size: int, work: float = 1.0) -> tuple[int, int]:
     return full, fold
 
 
+def modes_first(tables: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The tables with the dynamics first: the modes filter the hysteresis core only, the others act after them.
+
+    Parameters
+    ----------
+    tables : sequence of mapping
+        Effect tables.
+
+    Returns
+    -------
+    list of dict
+        The dynamics tables, then the others in their order.
+    """
+    return ([dict(t) for t in tables if t["type"] == "dynamics"]
+            + [dict(t) for t in tables if t["type"] != "dynamics"])
+
+
+def modes_last(tables: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The tables with the dynamics last: the modes filter the whole output.
+
+    Parameters
+    ----------
+    tables : sequence of mapping
+        Effect tables.
+
+    Returns
+    -------
+    list of dict
+        The others in their order, then the dynamics tables.
+    """
+    return ([dict(t) for t in tables if t["type"] != "dynamics"]
+            + [dict(t) for t in tables if t["type"] == "dynamics"])
+
+
 def without_effects(tables: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """The same tables (the same :class:`Layout` slots) with every effect's magnitude at zero.
 

@@ -23,6 +23,7 @@ from .._io import write_all_atomic
 from .._version import __version__
 
 HEADER_NAME = "mbw_compensator.h"
+MAX_ORDER_C = 4  # mbwpipe._preview.MAX_ORDER: the order of G - 1
 SOURCE_NAME = "mbw_compensator.c"
 
 
@@ -64,6 +65,13 @@ def header_text(layout: Any, *, inputs: Sequence[str], outputs: Sequence[str], p
     prov = "\n".join(f" *   {key}: {value}" for key, value in sorted(provenance.items()))
     effects = ", ".join(layout.info["inverted"]) or "none (the classical compensator, Eq. 17-18)"
     wk = S.scratch(n, k, int(layout.ci[S.CI_NST]))["size"]
+    two_pass = "" if layout.passes == 1 else f"""
+    /* the second pass (stages after the modes): the first pass's state, G - 1's, the reference delayed */
+    double st1[MBW_STATE_SIZE];
+    double wk1[MBW_SCRATCH_SIZE];
+    long long stats1[5];
+    double zi[MBW_N_OUTPUTS][{MAX_ORDER_C}];
+    double rdelay[{max(layout.preview, 1)}][MBW_N_OUTPUTS];"""
     return f"""/*
  * mbw_compensator.h: feedforward compensator of a multivariable Bouc-Wen piezo model
  * (Habineza, Rakotondrabe, Le Gorrec, IEEE TCST 2015, Eq. 17-18) with its diagnosed effects,
@@ -94,7 +102,8 @@ def header_text(layout: Any, *, inputs: Sequence[str], outputs: Sequence[str], p
 
 #define MBW_N_OUTPUTS {n}
 #define MBW_N_INPUTS {k}
-#define MBW_PREVIEW {layout.preview}
+#define MBW_PREVIEW {layout.preview * layout.passes}
+#define MBW_PASSES {layout.passes}
 #define MBW_SAMPLE_RATE_HZ {rate!r}
 #define MBW_STATE_SIZE {layout.st0.size}
 #define MBW_SCRATCH_SIZE {wk}
@@ -102,7 +111,7 @@ def header_text(layout: Any, *, inputs: Sequence[str], outputs: Sequence[str], p
 typedef struct {{
     double st[MBW_STATE_SIZE];   /* every state: reference history, filters, hysteresis, creep, amplifiers */
     double wk[MBW_SCRATCH_SIZE]; /* scratch of one step */
-    long long stats[5];          /* saturated, bandwidth-saturated, unconverged, iterations, commands */
+    long long stats[5];          /* saturated, bandwidth-saturated, unconverged, iterations, commands */{two_pass}
 }} mbw_compensator;
 
 void mbw_init(mbw_compensator *c);
@@ -288,7 +297,7 @@ static int prefilter(double *st, const double *r, double *rs)
 
 /* _chain: the augmented static output at u with state hc: x = D u, y, E = y - (D u - h), slopes dE */
 static void chain(double *st, const double *u, const double *hc, double *x, double *y, double *E, double *dE,
-                  int commit)
+                  double *Ep, int commit)
 {
     double *agg = st + CI[ST_AGG];
     long long s, e;
@@ -300,10 +309,11 @@ static void chain(double *st, const double *u, const double *hc, double *x, doub
         y[i] = acc - hc[i];
         dE[i] = 0.0;
         dE[N + i] = 0.0;
+        Ep[i] = 0.0;
     }
     for (s = 0; s < CI[CI_NST]; s++) {
         const long long b = CI[CI_STG] + s * STAGE_INTS;
-        const long long kind = CI[b], driver = CI[b + 1], power = CI[b + 2];
+        const long long kind = CI[b], driver = CI[b + 1], power = CI[b + 2], post = CI[b + 5];
         const int slope = driver == 0 ? 0 : N;
         if (kind == 1) {
             for (i = 0; i < N; i++) y[N + i] = y[i];
@@ -311,8 +321,10 @@ static void chain(double *st, const double *u, const double *hc, double *x, doub
                 const double g = CF[CI[CF_CG] + s * N + i];
                 if (g != 0.0 || agg[s * N + i] != 0.0) {
                     const double d = driver == 0 ? x[i] : y[N + i];
-                    y[i] += agg[s * N + i] + g * d;
+                    const double part = agg[s * N + i] + g * d;
+                    y[i] += part;
                     dE[slope + i] += g;
+                    if (post) Ep[i] += part;
                 }
             }
             if (commit) {
@@ -333,13 +345,16 @@ static void chain(double *st, const double *u, const double *hc, double *x, doub
                 if (c != 0.0) {
                     const double sc = CF[o + 2 * i + 1];
                     const double d = (driver == 0 ? x[i] : y[i]) / sc;
+                    double part;
                     if (power == 2) {
-                        y[i] += c * sc * d * d;
+                        part = c * sc * d * d;
                         dE[slope + i] += 2.0 * c * d;
                     } else {
-                        y[i] += c * sc * fabs(d) * d * d;
+                        part = c * sc * fabs(d) * d * d;
                         dE[slope + i] += 3.0 * c * fabs(d) * d;
                     }
+                    y[i] += part;
+                    if (post) Ep[i] += part;
                 }
             }
         }
@@ -389,14 +404,26 @@ void mbw_reset(mbw_compensator *c)
     for (i = 0; i < MBW_STATE_SIZE; i++) c->st[i] = ST0[i];
     for (i = 0; i < MBW_SCRATCH_SIZE; i++) c->wk[i] = 0.0;
     for (i = 0; i < 5; i++) c->stats[i] = 0;
+#if MBW_PASSES == 2
+    {
+        int j;
+        for (i = 0; i < MBW_STATE_SIZE; i++) c->st1[i] = ST0[i];
+        for (i = 0; i < MBW_SCRATCH_SIZE; i++) c->wk1[i] = 0.0;
+        for (i = 0; i < 5; i++) c->stats1[i] = 0;
+        for (i = 0; i < N; i++)
+            for (j = 0; j < QO; j++) c->zi[i][j] = 0.0;
+        for (i = 0; i < (L1 > 0 ? L1 : 1); i++)
+            for (j = 0; j < N; j++) c->rdelay[i][j] = 0.0;
+    }
+#endif
 }
 
 void mbw_init(mbw_compensator *c) { mbw_reset(c); }
 
-int mbw_step(mbw_compensator *c, const double *y_ref, double *u_out)
+/* one pass of the compensator: the stream's engine (mbwpipe._stream, the generated kernel) on one state */
+static int engine(double *st, double *wk, long long *stats, const double *y_ref, double *u_out, double *ep_out)
 {
-    double *st = c->st;
-    double *x = c->wk + WK_X, *y = c->wk + WK_Y, *E = c->wk + WK_E, *dE = c->wk + WK_DE;
+    double *x = wk + WK_X, *y = wk + WK_Y, *E = wk + WK_E, *dE = wk + WK_DE, *Ep = wk + WK_EP;
     double rs[N], hs[MAXD], ss[MAXD], h[MAXD], sg[MAXD], up[K], upp[K], uppp[K], u[K], v[K], w[K], cmd[K];
     double du[MAXD], J[K][K], xb[K], K0[N][K], Jh[N][K], sd[MAXD], hm[MAXD], dd[K];
     const int exact = CI[CI_EXACT] != 0, effects = CI[CI_NST] > 0;
@@ -407,6 +434,7 @@ int mbw_step(mbw_compensator *c, const double *y_ref, double *u_out)
     double res0 = 1e300, res, diff;
     if (!prefilter(st, y_ref, rs)) {
         for (j = 0; j < K; j++) u_out[j] = 0.0;
+        for (i = 0; i < N; i++) ep_out[i] = 0.0;
         return 0;
     }
     for (j = 0; j < MAXD; j++) du[j] = 0.0;
@@ -442,7 +470,7 @@ int mbw_step(mbw_compensator *c, const double *y_ref, double *u_out)
             for (j = 0; j < K; j++) du[j] = u[j] - up[j];
             (void)general_step(h, sg, du); /* a step of megavolts leaves NaN: never with clamped commands */
         }
-        if (effects && !last) chain(st, u, h, x, y, E, dE, 0); /* the last pass: E from the commit below */
+        if (effects && !last) chain(st, u, h, x, y, E, dE, Ep, 0); /* the last pass: E from the commit below */
         if (last) {
             clamped = 0;
             for (j = 0; j < K; j++) {
@@ -461,7 +489,7 @@ int mbw_step(mbw_compensator *c, const double *y_ref, double *u_out)
             }
             break;
         }
-        c->stats[3] += 1;
+        stats[3] += 1;
         fp += 1;
         res = 0.0;
         for (j = 0; j < K; j++) {
@@ -532,11 +560,11 @@ int mbw_step(mbw_compensator *c, const double *y_ref, double *u_out)
             last = 1;
         }
     }
-    if (!exact) c->stats[3] += 1;
-    if (sat || bw) c->stats[0] += 1;
-    if (bw && !sat) c->stats[1] += 1;
-    if (!conv) c->stats[2] += 1;
-    c->stats[4] += 1;
+    if (!exact) stats[3] += 1;
+    if (sat || bw) stats[0] += 1;
+    if (bw && !sat) stats[1] += 1;
+    if (!conv) stats[2] += 1;
+    stats[4] += 1;
     for (j = 0; j < K; j++) {
         u_out[j] = cmd[j];
         st[CI[ST_UC] + 2 * K + j] = upp[j];
@@ -544,12 +572,44 @@ int mbw_step(mbw_compensator *c, const double *y_ref, double *u_out)
         st[CI[ST_UC] + j] = u[j];
     }
     for (j = 0; j < MF; j++) st[CI[ST_SG] + j] = sg[j];
-    if (effects) chain(st, u, h, x, y, E, dE, 1);
+    if (effects) chain(st, u, h, x, y, E, dE, Ep, 1);
     for (i = 0; i < N; i++) {
         st[CI[ST_H] + i] = h[i];
         st[CI[ST_E] + i] = E[i];
+        ep_out[i] = effects ? wk[WK_EP + i] : 0.0;
     }
     return 1;
+}
+
+int mbw_step(mbw_compensator *c, const double *y_ref, double *u_out)
+{
+    double ep[N];
+#if MBW_PASSES == 1
+    return engine(c->st, c->wk, c->stats, y_ref, u_out, ep);
+#else
+    /* pass 1 has the modes act on everything; pass 2 runs on r + (G - 1) E1, E1 the part of the effects after
+       the modes at pass 1's commands, r the reference L1 samples back */
+    double u1[K], r2[N];
+    int i, j, m;
+    const int due = engine(c->st1, c->wk1, c->stats1, y_ref, u1, ep);
+    for (i = 0; i < N; i++) r2[i] = L1 > 0 ? c->rdelay[0][i] : y_ref[i];
+    for (m = 0; m + 1 < L1; m++)
+        for (i = 0; i < N; i++) c->rdelay[m][i] = c->rdelay[m + 1][i];
+    if (L1 > 0)
+        for (i = 0; i < N; i++) c->rdelay[L1 > 0 ? L1 - 1 : 0][i] = y_ref[i];
+    if (!due) {
+        for (j = 0; j < K; j++) u_out[j] = 0.0;
+        return 0;
+    }
+    for (i = 0; i < N; i++) { /* G - 1 on E1, transposed direct form II (as scipy's lfilter) */
+        const double *bn = GF + i * 2 * (QO + 1), *ad = bn + QO + 1;
+        const double yv = bn[0] * ep[i] + c->zi[i][0];
+        for (m = 0; m < QO - 1; m++) c->zi[i][m] = bn[m + 1] * ep[i] - ad[m + 1] * yv + c->zi[i][m + 1];
+        c->zi[i][QO - 1] = bn[QO] * ep[i] - ad[QO] * yv;
+        r2[i] += yv;
+    }
+    return engine(c->st, c->wk, c->stats, r2, u_out, ep);
+#endif
 }
 """
 
@@ -577,6 +637,9 @@ def source_text(layout: Any) -> str:
     # sub-steps as the streaming kernel's one-block steps go (STREAM_EPS, with the Taylor orders for it): the
     # same exact solution, in fewer sub-steps at scan rates
     limits = _kernels._order_limits(_kernels.STREAM_EPS)
+    gf = "" if layout.after_modes is None else (
+        "/* per output, G - 1 of the modes: numerator and denominator in z^-1 (the second pass) */\n"
+        f"static const double GF[N * 2 * (QO + 1)] = {{\n    {_doubles(layout.after_modes)}\n}};")
     body = _C_BODY % {"eps_substep": _kernels.STREAM_EPS, "max_substeps": _kernels.MAX_SUBSTEPS,
                       "n_limits": len(limits), "limits": ", ".join(repr(x) for x in limits), "maxd": max(n, k)}
     return f"""/* mbw_compensator.c: generated by mbwpipe {__version__}; see mbw_compensator.h.  Do not edit. */
@@ -592,6 +655,7 @@ def source_text(layout: Any) -> str:
 #define WK_Y {wk["y"]}
 #define WK_E {wk["E"]}
 #define WK_DE {wk["dE"]}
+#define WK_EP {wk["Ep"]}
 
 /* sizes, flags and offsets (the layout of mbwpipe.streaming.Layout) */
 static const long long CI[{ci.size}] = {{
@@ -607,6 +671,9 @@ static const double ST0[{layout.st0.size}] = {{
     {_doubles(layout.st0)}
 }};
 
+#define L1 {layout.preview} /* one pass's preview */
+#define QO {MAX_ORDER_C}
+{gf}
 #define Dm(i, j) CF[{offs["CF_D"]} + (i) * K + (j)]
 #define Am(i, j) CF[{offs["CF_A"]} + (i) * K + (j)]
 #define Bm(i, j) CF[{offs["CF_B"]} + (i) * K + (j)]
