@@ -37,6 +37,8 @@ from .model import BoucWenParams
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 UNIFORM_RTOL = 0.01  # sample intervals within this relative spread count as one
+PASS1_TOL_V = 0.1  # the first of two passes: tolerance of its commands, V (it gives only the effects after the modes)
+PASS1_MAXIT = 1  # and its Newton iterations per sample (from the extrapolated command: ~1e-4 V at 100 Hz)
 
 
 @dataclass(frozen=True)
@@ -274,6 +276,12 @@ class Streaming:
         self._fed = False
         if self.layout.passes == 2:  # the second pass: its own engine state, G - 1's, the reference delayed
             self._state1 = self.layout.st0.copy()
+            # pass 1 needs only E1, the effects after the modes at its commands: solved to PASS1_TOL_V (its
+            # commands' error moves E1 by ~1e-7 of itself); the unit-delay loop there cost 0.1 % of range
+            self._cf1 = self.layout.cf.copy()
+            self._cf1[self.layout.ci[S.CF_TOL]] = max(PASS1_TOL_V, float(self.layout.cf[self.layout.ci[S.CF_TOL]]))
+            self._ci1 = self.layout.ci.copy()
+            self._ci1[S.CI_MAXIT] = min(PASS1_MAXIT, int(self._ci1[S.CI_MAXIT]))
             self._stats1 = np.zeros(S.STATS, dtype=np.int64)
             self._zi = np.zeros((n, MAX_ORDER))
             self._rdelay = np.zeros((self.layout.preview, n))
@@ -343,7 +351,7 @@ class Streaming:
         b, L = R.shape[0], lay.preview
         U1 = np.empty_like(U)
         E1 = np.empty_like(R)
-        self._kernel(lay.ci, lay.cf, self._state1, R, U1, self._stats1, E1)
+        self._kernel(self._ci1, self._cf1, self._state1, R, U1, self._stats1, E1)
         first = min(b, max(0, L - self._fed_count))  # rows whose pass-1 command is due
         self._fed_count += b
         buf = np.concatenate([self._rdelay, R])  # the reference L samples back, then this block

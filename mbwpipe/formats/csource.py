@@ -421,14 +421,15 @@ void mbw_reset(mbw_compensator *c)
 void mbw_init(mbw_compensator *c) { mbw_reset(c); }
 
 /* one pass of the compensator: the stream's engine (mbwpipe._stream, the generated kernel) on one state */
-static int engine(double *st, double *wk, long long *stats, const double *y_ref, double *u_out, double *ep_out)
+static int engine(double *st, double *wk, long long *stats, const double *y_ref, double *u_out, double *ep_out,
+                  int first_pass)
 {
     double *x = wk + WK_X, *y = wk + WK_Y, *E = wk + WK_E, *dE = wk + WK_DE, *Ep = wk + WK_EP;
     double rs[N], hs[MAXD], ss[MAXD], h[MAXD], sg[MAXD], up[K], upp[K], uppp[K], u[K], v[K], w[K], cmd[K];
     double du[MAXD], J[K][K], xb[K], K0[N][K], Jh[N][K], sd[MAXD], hm[MAXD], dd[K];
     const int exact = CI[CI_EXACT] != 0, effects = CI[CI_NST] > 0;
-    const long long maxit = CI[CI_MAXIT];
-    const double tol = CF[CI[CF_TOL]];
+    const long long maxit = first_pass && PASS1_MAXIT < CI[CI_MAXIT] ? PASS1_MAXIT : CI[CI_MAXIT];
+    const double tol = first_pass && PASS1_TOL > CF[CI[CF_TOL]] ? PASS1_TOL : CF[CI[CF_TOL]]; /* pass 1: E1 only */
     int i, j, l, a, b, sat = 0, conv, last, bw = 0, clamped, skip = 0, nw = 0;
     long long fp = 0, its;
     double res0 = 1e300, res, diff;
@@ -585,13 +586,13 @@ int mbw_step(mbw_compensator *c, const double *y_ref, double *u_out)
 {
     double ep[N];
 #if MBW_PASSES == 1
-    return engine(c->st, c->wk, c->stats, y_ref, u_out, ep);
+    return engine(c->st, c->wk, c->stats, y_ref, u_out, ep, 0);
 #else
     /* pass 1 has the modes act on everything; pass 2 runs on r + (G - 1) E1, E1 the part of the effects after
        the modes at pass 1's commands, r the reference L1 samples back */
     double u1[K], r2[N];
     int i, j, m;
-    const int due = engine(c->st1, c->wk1, c->stats1, y_ref, u1, ep);
+    const int due = engine(c->st1, c->wk1, c->stats1, y_ref, u1, ep, 1);
     for (i = 0; i < N; i++) r2[i] = L1 > 0 ? c->rdelay[0][i] : y_ref[i];
     for (m = 0; m + 1 < L1; m++)
         for (i = 0; i < N; i++) c->rdelay[m][i] = c->rdelay[m + 1][i];
@@ -608,7 +609,7 @@ int mbw_step(mbw_compensator *c, const double *y_ref, double *u_out)
         c->zi[i][QO - 1] = bn[QO] * ep[i] - ad[QO] * yv;
         r2[i] += yv;
     }
-    return engine(c->st, c->wk, c->stats, r2, u_out, ep);
+    return engine(c->st, c->wk, c->stats, r2, u_out, ep, 0);
 #endif
 }
 """
@@ -627,6 +628,7 @@ def source_text(layout: Any) -> str:
     str
     """
     from .. import _kernels, _stream as S
+    from ..streaming import PASS1_MAXIT, PASS1_TOL_V
 
     n, k, m = (int(layout.ci[i]) for i in (S.CI_N, S.CI_K, S.CI_M))
     ci, cf = layout.ci, layout.cf
@@ -673,6 +675,8 @@ static const double ST0[{layout.st0.size}] = {{
 
 #define L1 {layout.preview} /* one pass's preview */
 #define QO {MAX_ORDER_C}
+#define PASS1_TOL {PASS1_TOL_V!r} /* the first of two passes: tolerance of its commands, V, */
+#define PASS1_MAXIT {PASS1_MAXIT} /* and its Newton iterations */
 {gf}
 #define Dm(i, j) CF[{offs["CF_D"]} + (i) * K + (j)]
 #define Am(i, j) CF[{offs["CF_A"]} + (i) * K + (j)]
