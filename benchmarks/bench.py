@@ -221,15 +221,19 @@ def bench_streaming(tmp: Path) -> None:
 
     p = load_rig("pt230_94_ideal").params
     opts = CompensateOptions(limit_v=250.0)
+    def per_sample(comp: Streaming, R: np.ndarray) -> float:
+        """Seconds per sample of one block call over R, from rest (best of three)."""
+        comp.block(R[:10])
+
+        def run() -> None:
+            comp.reset()
+            comp.block(R)
+
+        return best_of(run, 3) / R.shape[0]
+
     for ref in (fast(p)[0], lissajous(p)):
         comp = Streaming(p, EVERY_EFFECT, sample_rate_hz=1e4, options=opts)
-        comp.block(ref.R[:10])
-
-        def run_block():
-            comp.reset()
-            comp.block(ref.R)
-
-        t_block = best_of(run_block, 3) / ref.t.size
+        t_block = per_sample(comp, ref.R)
         feedforward(p, ref.t[:10], ref.R[:10], opts)
         t_cls = best_of(lambda: feedforward(p, ref.t, ref.R, opts), 3) / ref.t.size
         line(f"streaming 3x3, every effect, {ref.name}", f"{t_block * 1e6:.3f} us", f"{t_cls * 1e6:.3f} us",
@@ -262,14 +266,7 @@ def bench_streaming(tmp: Path) -> None:
     # the modes on the core only (dynamics listed first): two passes
     ref = fast(p)[0]
     mode_first = (EVERY_EFFECT[4],) + EVERY_EFFECT[:4]
-    comp = Streaming(p, mode_first, sample_rate_hz=1e4, options=opts)
-    comp.block(ref.R[:10])
-
-    def run_two():
-        comp.reset()
-        comp.block(ref.R)
-
-    t_two = best_of(run_two, 3) / ref.t.size
+    t_two = per_sample(Streaming(p, mode_first, sample_rate_hz=1e4, options=opts), ref.R)
     line("streaming, modes on the core only", f"{t_two * 1e6:.3f} us", f"{t_block * 1e6:.3f} us", t_block / t_two,
          "two passes (baseline: one pass, the paper's Lissajous)")
 

@@ -60,7 +60,7 @@ from ..model import BoucWenParams
 from .candidates import CANDIDATES, build
 from .heldout import SPLIT_FRACTION, augmented, heldout, structure
 from .records import linear_core, noise_floor, records
-from .refit import Layout, Problem, better_start, budgets, modes_first, modes_last, refit_model, without_effects
+from .refit import Layout, Problem, better_start, budgets, modes_placed, refit_model, without_effects
 from .selection import ADD_FLOOR, ADD_FRACTION, DRIFT, STRUCTURED, select
 from .where import localise
 
@@ -161,7 +161,7 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
     # where the modes are, a structure the linear fit does not settle: on the whole output (the modes last, as
     # the mechanics would filter the whole strain) or on the hysteresis core only (the modes first, creep and
     # asymmetry added after them); the same parameters, so the better start decides
-    core_only = modes_first(linear.tables)
+    core_only = modes_placed(linear.tables, first=True)
     if core_only != linear.tables:
         starts.append(Layout(linear.params, core_only, problem.rate_hz))
     layout, (start_cost, *_) = better_start(problem, everything, starts)
@@ -191,8 +191,8 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
                                  "classical" if layout is starts[1] else "linear, the modes on the core only"),
                              "modes": ("on the core only (creep and asymmetry after them)"
                                        if any(t["type"] == "dynamics" for t in layout.tables)
-                                       and layout.tables == modes_first(layout.tables)
-                                       and modes_first(layout.tables) != modes_last(layout.tables)
+                                       and layout.tables == modes_placed(layout.tables, first=True)
+                                       and layout.tables != modes_placed(layout.tables, first=False)
                                        else "on the whole output"),
                              "chi2": 2 * full.result.cost,
                              "samples": int(full.result.fun.size), "evaluations": full.result.nfev,

@@ -209,38 +209,24 @@ def budgets(rows: int, size: int, work: float = 1.0) -> tuple[int, int]:
     return full, fold
 
 
-def modes_first(tables: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """The tables with the dynamics first: the modes filter the hysteresis core only, the others act after them.
+def modes_placed(tables: Sequence[Mapping[str, Any]], *, first: bool) -> list[dict[str, Any]]:
+    """The tables with the dynamics first (the modes filter the hysteresis core only, the others act after
+    them) or last (the modes filter the whole output), the others in their order.
 
     Parameters
     ----------
     tables : sequence of mapping
         Effect tables.
+    first : bool
+        Dynamics first, else last.
 
     Returns
     -------
     list of dict
-        The dynamics tables, then the others in their order.
     """
-    return ([dict(t) for t in tables if t["type"] == "dynamics"]
-            + [dict(t) for t in tables if t["type"] != "dynamics"])
-
-
-def modes_last(tables: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """The tables with the dynamics last: the modes filter the whole output.
-
-    Parameters
-    ----------
-    tables : sequence of mapping
-        Effect tables.
-
-    Returns
-    -------
-    list of dict
-        The others in their order, then the dynamics tables.
-    """
-    return ([dict(t) for t in tables if t["type"] != "dynamics"]
-            + [dict(t) for t in tables if t["type"] == "dynamics"])
+    dyn = [dict(t) for t in tables if t["type"] == "dynamics"]
+    rest = [dict(t) for t in tables if t["type"] != "dynamics"]
+    return dyn + rest if first else rest + dyn
 
 
 def without_effects(tables: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
