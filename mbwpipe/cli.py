@@ -437,7 +437,8 @@ def _export_c(params_file: Path, directory: Path, *, compensator: str, loop: str
             "limits (V)": ", ".join(f"{v:g}" for v in _limits(opts, params.n_inputs))}
     header, source = write_c(layout, directory, inputs=params.inputs, outputs=params.outputs, provenance=prov)
     typer.echo(f"{directory}: {header.name}, {source.name} ({comp}, {params.n_outputs}x{params.n_inputs}, "
-               f"{float(rate):g} Hz, preview {layout.preview} samples)")
+               f"{float(rate):g} Hz, preview {layout.preview * layout.passes} samples"
+               + (", two passes: creep or asymmetry after the modes" if layout.passes == 2 else "") + ")")
 
 
 @app.command()
