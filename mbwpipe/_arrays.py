@@ -26,3 +26,21 @@ def column_ranges(A: ArrayLike) -> NDArray[np.float64]:
     if arr.ndim == 1:
         arr = arr[:, None]
     return np.array([float(np.ptp(arr[:, j])) for j in range(arr.shape[1])])
+
+
+def mean_rate_hz(t: ArrayLike) -> float:
+    """Mean sample rate of the times ``t``, Hz: (N - 1) over the span (1 Hz for a single sample).
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Sample times, s.
+
+    Returns
+    -------
+    float
+    """
+    arr = np.asarray(t, dtype=np.float64)
+    if arr.size < 2:
+        return 1.0
+    return (arr.size - 1) / max(float(arr[-1] - arr[0]), 1e-12)

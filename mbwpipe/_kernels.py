@@ -839,6 +839,27 @@ def _newton(n: int, k: int, m: int, ind: str) -> list[str]:
     return L
 
 
+def _wk(n: int, k: int) -> dict[str, int]:
+    """Offsets of the stream helpers' scratch (:func:`mbwpipe._stream.scratch`)."""
+    from ._stream import scratch
+
+    return scratch(n, k, 0)
+
+
+def _chain_call(n: int, k: int, ind: str, *, commit: bool) -> list[str]:
+    """Lines handing ``u`` and ``h`` to :func:`mbwpipe._stream._chain` and taking back E (and, before the commit,
+    the slopes ``fx``, ``fy`` for Newton's step)."""
+    w = _wk(n, k)
+    L = [f"{ind}wk[{w['u'] + j}] = u{j}" for j in range(k)]
+    L += [f"{ind}wk[{w['hc'] + i}] = h{i}" for i in range(n)]
+    L.append(f"{ind}_chain(ci, cf, st, wk, {commit})")
+    for i in range(n):
+        L.append(f"{ind}E{i} = wk[{w['E'] + i}]")
+        if not commit:
+            L += [f"{ind}fx{i} = wk[{w['dE'] + i}]", f"{ind}fy{i} = wk[{w['dE'] + n + i}]"]
+    return L
+
+
 def stream_source(n: int, k: int) -> str:
     """Python source of the streaming compensator for n outputs, k inputs (:mod:`mbwpipe._stream`).
 
@@ -906,7 +927,7 @@ def stream_source(n: int, k: int) -> str:
     L += _work(n, k, m)
     # the helpers' scratch (offsets as mbwpipe._stream.scratch): u, h, x, y, E, slopes
     L += [f"    rs = np.empty({n})", f"    xJ = np.empty(({k}, {k}))", f"    xb = np.empty({k})",
-          f"    wk = np.empty({k + 8 * n})", "    wEo = Eo.shape[0] == N"]
+          f"    wk = np.empty({_wk(n, k)['size']})", "    wEo = Eo.shape[0] == N"]
     L.append("    for q in range(N):")
     ind = "        "
     L.append(f"{ind}if not _prefilter(ci, cf, st, R[q], rs):")
@@ -934,12 +955,7 @@ def stream_source(n: int, k: int) -> str:
     L.append(f"{ind2}if not skip:")
     L += _step_to_command(n, k, m, ind2 + "    ")
     L.append(f"{ind2}if effects and not last:  # the last pass needs no E (the commit below computes it)")
-    L += [f"{ind2}    wk[{j}] = u{j}" for j in range(k)]
-    L += [f"{ind2}    wk[{k + i}] = h{i}" for i in range(n)]
-    L.append(f"{ind2}    _chain(ci, cf, st, wk, False)")
-    for i in range(n):
-        L += [f"{ind2}    E{i} = wk[{k + 4 * n + i}]", f"{ind2}    fx{i} = wk[{k + 5 * n + i}]",
-              f"{ind2}    fy{i} = wk[{k + 6 * n + i}]"]
+    L += _chain_call(n, k, ind2 + "    ", commit=False)
     L.append(f"{ind2}if last:")
     ind3 = ind2 + "    "
     # the amplifiers' inverse: the command that brings the core to u (clamped: the core gets less)
@@ -1005,12 +1021,9 @@ def stream_source(n: int, k: int) -> str:
         L.append(f"{ind}upp{j} = up{j}")
         L.append(f"{ind}up{j} = u{j}")
     L.append(f"{ind}if effects:")
-    L += [f"{ind}    wk[{j}] = u{j}" for j in range(k)]
-    L += [f"{ind}    wk[{k + i}] = h{i}" for i in range(n)]
-    L.append(f"{ind}    _chain(ci, cf, st, wk, True)")
-    L += [f"{ind}    E{i} = wk[{k + 4 * n + i}]" for i in range(n)]
+    L += _chain_call(n, k, ind + "    ", commit=True)
     L.append(f"{ind}if wEo:  # the part of E after the modes (0 without effects)")
-    L += [f"{ind}    Eo[q, {i}] = wk[{k + 7 * n + i}] if effects else 0.0" for i in range(n)]
+    L += [f"{ind}    Eo[q, {i}] = wk[{_wk(n, k)['Ep'] + i}] if effects else 0.0" for i in range(n)]
     # the state back into st
     for j in range(k):
         L.append(f"    st[ouc + {j}] = up{j}")

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._arrays import mean_rate_hz
 from .effects import Effect, apply_chain, build_effects, builds
 from .errors import InputError
 from .formats.rig import RigConfig
@@ -126,7 +127,7 @@ def simulate_augmented(params: BoucWenParams, effects: Sequence[Mapping[str, Any
     """
     t_arr = np.asarray(t, dtype=np.float64)
     U_arr = np.ascontiguousarray(U, dtype=np.float64)
-    rate = (t_arr.size - 1) / max(float(t_arr[-1] - t_arr[0]), 1e-12)
+    rate = mean_rate_hz(t_arr)
     fx = build_augmented(params, effects, sample_rate_hz=rate)
     _U_core, Y = apply_chain(fx, params, t_arr, U_arr, np.random.default_rng(0))
     return Y

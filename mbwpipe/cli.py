@@ -406,11 +406,11 @@ def _export_c(params_file: Path, directory: Path, *, compensator: str, loop: str
               rig: str, sample_rate: float | None, reference: list[str] | None) -> None:
     """``compensate --export-c``: the streaming compensator of a parameter file as C99 source."""
     from ._io import file_provenance
-    from .compensate import CompensateOptions, classical_if_no_effects, inverse_gain, _limits
+    from .compensate import CompensateOptions, classical_if_no_effects, _limits
     from .formats.csource import write_c
     from .formats.params import read_params_file
     from .formats.rig import load_rig
-    from .streaming import build_layout
+    from .streaming import layout_for
 
     if reference:
         raise InputError("--export-c writes the compensator itself; it takes no --reference")
@@ -429,9 +429,7 @@ def _export_c(params_file: Path, directory: Path, *, compensator: str, loop: str
     lim = limit if limit is not None else tuple(config.limit_v)  # type: ignore[union-attr]
     opts = CompensateOptions(compensator=comp, loop=loop, limit_v=lim, pinv=pinv)
     params = doc.params
-    layout = build_layout(params, doc.effects if comp == "augmented" else (), sample_rate_hz=float(rate),
-                          P=inverse_gain(params.D, pinv=pinv), limit_v=_limits(opts, params.n_inputs),
-                          exact=loop == "exact", max_iter=opts.max_iter, tol_v=opts.tol_v)
+    layout = layout_for(params, doc.effects if comp == "augmented" else (), sample_rate_hz=float(rate), options=opts)
     prov = {"parameters": params_file.name, "parameters sha256": file_provenance(params=params_file)["params_sha256"],
             "compensator": comp, "loop": loop, "sample rate (Hz)": f"{float(rate):g}",
             "limits (V)": ", ".join(f"{v:g}" for v in _limits(opts, params.n_inputs))}

@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _stream as S
+from ._arrays import mean_rate_hz
 from ._kernels import stream_kernel
 from ._preview import MAX_ORDER, amplifier_decays, dynamics_inverses, dynamics_transfers
 from .effects import REFERENCE_V, Asymmetry, Creep, Dynamics
@@ -230,6 +231,39 @@ def build_layout(params: BoucWenParams, tables: Sequence[Mapping[str, Any]], *, 
     return Layout(ci, cf, st0, L, info, after_modes)
 
 
+def layout_for(params: BoucWenParams, effects: Sequence[Mapping[str, Any]], *, sample_rate_hz: float,
+               options: Any = None) -> Layout:
+    """The layout of the compensator of ``params`` with ``effects`` and ``options`` (what :class:`Streaming` and
+    the C export run).
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The Bouc-Wen core.
+    effects : sequence of mapping
+        The augmented file's ``effects`` (``()``: the classical compensator).
+    sample_rate_hz : float
+        Sample rate of the reference, Hz.
+    options : CompensateOptions, optional
+        Limits, loop, tolerance, pseudo-inverse.
+
+    Returns
+    -------
+    Layout
+
+    Raises
+    ------
+    InputError
+        As :func:`build_layout`, or a singular D without ``pinv``.
+    """
+    from .compensate import CompensateOptions, _limits, inverse_gain
+
+    opts = options or CompensateOptions()
+    return build_layout(params, effects, sample_rate_hz=sample_rate_hz, P=inverse_gain(params.D, pinv=opts.pinv),
+                        limit_v=_limits(opts, params.n_inputs), exact=opts.loop == "exact", max_iter=opts.max_iter,
+                        tol_v=opts.tol_v)
+
+
 class Streaming:
     """The augmented compensator, one sample at a time, as on a real-time board.
 
@@ -258,13 +292,8 @@ class Streaming:
 
     def __init__(self, params: BoucWenParams, effects: Sequence[Mapping[str, Any]] = (), *, sample_rate_hz: float,
                  options: Any = None) -> None:
-        from .compensate import CompensateOptions, _limits, inverse_gain
-
-        opts = options or CompensateOptions()
         self.params = params
-        self.layout = build_layout(params, effects, sample_rate_hz=sample_rate_hz,
-                                   P=inverse_gain(params.D, pinv=opts.pinv), limit_v=_limits(opts, params.n_inputs),
-                                   exact=opts.loop == "exact", max_iter=opts.max_iter, tol_v=opts.tol_v)
+        self.layout = layout_for(params, effects, sample_rate_hz=sample_rate_hz, options=options)
         self.preview = self.layout.preview * self.layout.passes
         self._kernel = stream_kernel(params.n_outputs, params.n_inputs)
         n = params.n_outputs
@@ -456,7 +485,7 @@ def stream_command(params: BoucWenParams, effects: Sequence[Mapping[str, Any]], 
     InputError
         Effects with a reference whose sample intervals differ by more than 1 %.
     """
-    rate = (t.size - 1) / max(float(t[-1] - t[0]), 1e-12) if t.size > 1 else 1.0
+    rate = mean_rate_hz(t)
     if effects and t.size > 2:
         dt = np.diff(t)
         if not (np.all(dt > 0) and np.ptp(dt) <= UNIFORM_RTOL * np.median(dt)):

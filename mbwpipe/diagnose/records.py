@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .._arrays import mean_rate_hz
 from ..formats.recording import Recording
 from ..model import BoucWenParams, simulate
 from ..paths import turning_points
@@ -197,6 +198,6 @@ def thin_slice(r: Record) -> slice:
     """
     if r.fast:
         return slice(None)
-    rate = (r.t.size - 1) / max(float(r.t[-1] - r.t[0]), 1e-12)
+    rate = mean_rate_hz(r.t)
     step = max(1, int(round(rate / SLOW_RATE_HZ)))
     return slice(None, None, step)

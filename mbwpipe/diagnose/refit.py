@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .._arrays import mean_rate_hz
 from .._lsq import LSQResult, levenberg_marquardt, parallel_columns
 from ..augmented import build_augmented, effect_positions
 from ..effects import apply_inputs, apply_outputs, output_stages
@@ -323,7 +324,7 @@ class Problem:
         slices = [thin_slice(r) for r in records]
         for r, s in zip(records, slices):
             t = r.t[s]
-            rate = (t.size - 1) / max(float(t[-1] - t[0]), 1e-12)
+            rate = mean_rate_hz(t)
             self.records.append(_Record(t, np.ascontiguousarray(r.U[s]), np.ascontiguousarray(r.Y[s]), rate))
         base = [max(r.t.size - 1, 1) for r in self.records]
         steps = [integration_steps(core, r.U) if core is not None else b for r, b in zip(self.records, base)]
