@@ -317,7 +317,7 @@ def compensate(
                                   "(DIR/mbw_compensator.h, .c); no reference is used.")
     ] = None,
     sample_rate: Annotated[float | None, typer.Option("--sample-rate", help="Sample rate of the C export, Hz "
-                                                      "(default: the rig's).")] = None,
+                                                      "(default: 10000).")] = None,
     rig: Annotated[str, typer.Option("--rig", help="Rig to drive (TOML or built-in name).")] = "pt230_94",
     compensator: Annotated[CompensatorName, typer.Option("--compensator", help="bouc-wen (Eq. 17-18), augmented (with "
                                                      "the effects of a diagnosed parameter file), linear or "
@@ -353,7 +353,7 @@ def compensate(
         raise InputError("give exactly one of --output RUN.mcap (simulate on a rig), --export CMD.csv|.mcap "
                          "(commands for a reference) or --export-c DIR (the compensator as C)")
     if export_c is not None:
-        _export_c(params_file, export_c, compensator=compensator, loop=loop, pinv=pinv, limit=limit, rig=rig,
+        _export_c(params_file, export_c, compensator=compensator, loop=loop, pinv=pinv, limit=limit,
                   sample_rate=sample_rate, reference=reference)
         return
     target = output if output is not None else export
@@ -403,13 +403,13 @@ def compensate(
 
 
 def _export_c(params_file: Path, directory: Path, *, compensator: str, loop: str, pinv: bool, limit: float | None,
-              rig: str, sample_rate: float | None, reference: list[str] | None) -> None:
+              sample_rate: float | None, reference: list[str] | None) -> None:
     """``compensate --export-c``: the streaming compensator of a parameter file as C99 source."""
     from ._io import file_provenance
     from .compensate import CompensateOptions, classical_if_no_effects, _limits
     from .formats.csource import write_c
     from .formats.params import read_params_file
-    from .formats.rig import load_rig
+    from .formats.rig import DEFAULT_LIMIT_V, DEFAULT_SAMPLE_RATE_HZ
     from .streaming import layout_for
 
     if reference:
@@ -424,9 +424,10 @@ def _export_c(params_file: Path, directory: Path, *, compensator: str, loop: str
         typer.echo(f"mbwpipe compensate: note: {params_file.name} {note}", err=True)
     if comp == "augmented" and not doc.effects:
         raise InputError("the augmented compensator needs a parameter file with effects (from mbwpipe diagnose)")
-    config = load_rig(rig) if sample_rate is None or limit is None else None
-    rate = sample_rate if sample_rate is not None else config.sample_rate_hz  # type: ignore[union-attr]
-    lim = limit if limit is not None else tuple(config.limit_v)  # type: ignore[union-attr]
+    # for a real rig, as --export: the given rate and limit, else 10 kHz and 250 V (not the simulated rig's,
+    # whose inputs need not be the model's)
+    rate = sample_rate if sample_rate is not None else DEFAULT_SAMPLE_RATE_HZ
+    lim = limit if limit is not None else DEFAULT_LIMIT_V
     opts = CompensateOptions(compensator=comp, loop=loop, limit_v=lim, pinv=pinv)
     params = doc.params
     layout = layout_for(params, doc.effects if comp == "augmented" else (), sample_rate_hz=float(rate), options=opts)

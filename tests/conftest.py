@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # the compiled kernels the suite uses: ("path" | "comp", outputs, inputs).  A shape missing here is compiled by the
 # first test that needs it, in every worker that needs it before the first has cached it.
 KERNELS = [("path", n, k) for n, k in [(1, 1), (1, 3), (1, 4), (2, 1), (2, 3), (3, 1), (3, 2), (3, 3), (4, 2)]]
-KERNELS += [("comp", n, k) for n, k in [(2, 3), (3, 2), (3, 3)]]
+KERNELS += [("comp", n, k) for n, k in [(1, 1), (2, 3), (3, 2), (3, 3)]]
 
 
 def pytest_collection_modifyitems(config, items):

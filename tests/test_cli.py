@@ -218,6 +218,15 @@ def test_export_c_and_fast_references(chain, tmp_path):
     assert_clean_error(run("compensate", chain / "params.json", "--export-c", tmp_path / "f", "-o",
                            tmp_path / "r.mcap"), "exactly one of")
     assert not (tmp_path / "e").exists() and not (tmp_path / "r.mcap").exists()
+    # a model of another shape than the default rig's: the export's limits and rate are not the rig's
+    from mbwpipe import save_params
+
+    from .conftest import rect_rig
+
+    save_params(tmp_path / "one.json", rect_rig(1, 1).params)
+    res = run("compensate", tmp_path / "one.json", "--export-c", tmp_path / "one")
+    assert res.exit_code == 0, res.output
+    assert "#define MBW_SAMPLE_RATE_HZ 10000.0" in (tmp_path / "one" / "mbw_compensator.h").read_text()
     res = run("compensate", chain / "params.json", "--rig", "pt230_94_ideal", "-r", "fast", "-o",
               tmp_path / "fast.mcap", "-q")
     assert res.exit_code == 0, res.output

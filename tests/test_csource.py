@@ -83,11 +83,14 @@ def test_c_export_of_the_two_passes(tmp_path, ideal_rig):
     assert stats[4] == comp.stats["commands"]
 
 
-@pytest.mark.parametrize("shape", [(3, 2), (2, 3)])
+@pytest.mark.parametrize("shape", [(3, 2), (2, 3), (1, 1)])
 def test_c_export_of_the_classical_compensator_for_other_shapes(tmp_path, shape):
     rig = rect_rig(*shape)
     p = rig.params
-    comp = Streaming(p, (), sample_rate_hz=1e4, options=CompensateOptions(limit_v=250.0, pinv=True))
+    # 1x1 as diagnose leaves a measured record (SmartHysteresis): creep on the output (gcc once warned there)
+    effects = ({"type": "creep", "axes": list(p.outputs), "driver": "output", "gain_per_decade": 0.02,
+                "time_constants_s": [0.1, 1.0]},) if shape == (1, 1) else ()
+    comp = Streaming(p, effects, sample_rate_hz=1e4, options=CompensateOptions(limit_v=250.0, pinv=True))
     R = lissajous(p).R[:20_000] * 0.5
     U_py = comp.block(R)
     U_c, _ = run_c(tmp_path, comp, R)

@@ -438,6 +438,8 @@ static int engine(double *st, double *wk, long long *stats, const double *y_ref,
         for (i = 0; i < N; i++) ep_out[i] = 0.0;
         return 0;
     }
+    for (i = 0; i < N; i++) /* set before it is read (only after a Newton step); compilers cannot tell */
+        for (j = 0; j < K; j++) Jh[i][j] = 0.0;
     for (j = 0; j < MAXD; j++) du[j] = 0.0;
     for (j = 0; j < K; j++) {
         up[j] = st[CI[ST_UC] + j];
