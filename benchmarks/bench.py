@@ -229,7 +229,7 @@ def bench_streaming(tmp: Path) -> None:
             comp.reset()
             comp.block(R)
 
-        return best_of(run, 3) / R.shape[0]
+        return best_of(run, 5) / R.shape[0]
 
     for ref in (fast(p)[0], lissajous(p)):
         comp = Streaming(p, EVERY_EFFECT, sample_rate_hz=1e4, options=opts)
@@ -266,9 +266,11 @@ def bench_streaming(tmp: Path) -> None:
     # the modes on the core only (dynamics listed first): two passes
     ref = fast(p)[0]
     mode_first = (EVERY_EFFECT[4],) + EVERY_EFFECT[:4]
-    t_two = per_sample(Streaming(p, mode_first, sample_rate_hz=1e4, options=opts), ref.R)
-    line("streaming, modes on the core only", f"{t_two * 1e6:.3f} us", f"{t_block * 1e6:.3f} us", t_block / t_two,
-         "two passes (baseline: one pass, the paper's Lissajous)")
+    one = Streaming(p, EVERY_EFFECT, sample_rate_hz=1e4, options=opts)
+    two = Streaming(p, mode_first, sample_rate_hz=1e4, options=opts)
+    t_one, t_two = per_sample(one, ref.R), per_sample(two, ref.R)
+    line("streaming, modes on the core only, lissajous_fast", f"{t_two * 1e6:.3f} us", f"{t_one * 1e6:.3f} us",
+         t_one / t_two, "<= 2 us per sample; two passes (baseline: one pass, same reference)")
 
 
 def bench_suite() -> None:

@@ -869,7 +869,9 @@ def stream_source(n: int, k: int) -> str:
     the augmented model, :func:`mbwpipe._stream._chain`), ``h(u)`` the model state after moving from the
     previous command to ``u``.  ``exact``: the algebraic loop is solved by Newton's method (the Jacobian of
     Eq. 4 at the state reached; a fixed-point step where Newton does not decrease the residual; start: the
-    state extrapolated from the last two samples) to ``tol`` V, at most ``maxit`` iterations; otherwise the
+    state extrapolated from the last two samples) to ``tol`` V (a correction within it, or the next one as
+    estimated from the last two corrections' contraction), at most ``maxit`` iterations (``exact`` 2: with the
+    effects held at the last sample's, for the first of two passes); otherwise the
     previous sample's state and effects are used (a unit delay).  Then the amplifiers' inverse, ``u_cmd =
     (u - a u_prev) / (1 - a)``, clamped to the limits (the model then steps to what the clamped command
     gives).  Every state is read from ``st`` and written back; ``stats`` (int64, 5) counts saturated
@@ -903,6 +905,7 @@ def stream_source(n: int, k: int) -> str:
         f"    B = cf[ci[S.CF_B]:ci[S.CF_B] + {n * k}].reshape(({n}, {k}))",
         f"    G = cf[ci[S.CF_G]:ci[S.CF_G] + {n * k}].reshape(({n}, {k}))",
         "    exact = ci[S.CI_EXACT] != 0",
+        "    lagged = ci[S.CI_EXACT] == S.EXACT_LAGGED_E  # E held at the last sample's (the first of two passes)",
         "    maxit = ci[S.CI_MAXIT]",
         "    tol = cf[ci[S.CF_TOL]]",
         "    effects = ci[S.CI_NST] > 0",
@@ -949,12 +952,13 @@ def stream_source(n: int, k: int) -> str:
         L.append(f"{ind}    u{j} = 3.0 * (up{j} - upp{j}) + uppp{j}")
         L += _clip(f"u{j}", j, ind + "    ")
     L += [f"{ind}its = maxit if exact else 1", f"{ind}conv = not exact", f"{ind}last = not exact",
-          f"{ind}fp = 0", f"{ind}bw = False", f"{ind}res0 = 1e300", f"{ind}skip = False", f"{ind}nw = False"]
+          f"{ind}fp = 0", f"{ind}bw = False", f"{ind}res0 = 1e300", f"{ind}skip = False", f"{ind}nw = False",
+          f"{ind}dprev = 0.0"]
     L.append(f"{ind}while True:")
     ind2 = ind + "    "
     L.append(f"{ind2}if not skip:")
     L += _step_to_command(n, k, m, ind2 + "    ")
-    L.append(f"{ind2}if effects and not last:  # the last pass needs no E (the commit below computes it)")
+    L.append(f"{ind2}if effects and not last and not lagged:  # the last needs no E (the commit computes it)")
     L += _chain_call(n, k, ind2 + "    ", commit=False)
     L.append(f"{ind2}if last:")
     ind3 = ind2 + "    "
@@ -991,7 +995,9 @@ def stream_source(n: int, k: int) -> str:
         L.append(f"{ind2}d{j} = v{j} - u{j}")
         L.append(f"{ind2}diff = max(diff, abs(d{j}))")
         L.append(f"{ind2}u{j} = v{j}")
-    L.append(f"{ind2}if diff <= tol:")
+    # converged when this correction is within tol, or when the next one, estimated from the contraction of the
+    # last two Newton corrections, is (rate < 1/2: the remaining error is at most rate/(1 - rate) of this one)
+    L.append(f"{ind2}if diff <= tol or (nw and diff < 0.5 * dprev and diff * diff <= 0.5 * tol * dprev):")
     L.append(f"{ind2}    conv = True")
     L.append(f"{ind2}    last = True")
     # the last Newton correction (at most tol) taken into the state by the step's Jacobian instead of another
@@ -1006,6 +1012,7 @@ def stream_source(n: int, k: int) -> str:
         L.append(f"{ind2}            sg{j} = -sg{j}")
     L.append(f"{ind2}elif fp >= its:")
     L.append(f"{ind2}    last = True")
+    L.append(f"{ind2}dprev = diff if nw else 0.0  # the last Newton correction (none: 0)")
     L.append(f"{ind}if not exact:")
     L.append(f"{ind}    nit += 1")
     L.append(f"{ind}if sat or bw:")

@@ -15,8 +15,10 @@ Per reference sample r[q] (µm) the engine
 1. keeps r[q - L - 1 .. q] (L: the preview) and computes, per output, the pre-filtered reference
    r_s[p] = [num / den] (fir * r) at p = q - L (:mod:`mbwpipe._preview`);
 2. solves the augmented static model at p, ``D u - h(u) + E(u) = r_s`` (Eq. 4 with the creep and asymmetry
-   stages in the file's order), by fixed-point iteration ``u = clip(P (r_s + h(u) - E(u)))`` (Eq. 17-18),
-   each iterate stepping the model from the previous sample to the candidate (as the classical kernel);
+   stages in the file's order), the fixed point ``u = clip(P (r_s + h(u) - E(u)))`` of Eq. 17-18, by Newton's
+   method, each iterate stepping the model from the previous sample to the candidate (as the classical
+   kernel); converged when a correction is within the tolerance, or when the next one, estimated from the
+   contraction of the last two (at a rate below 1/2), is;
 3. inverts the amplifiers' lags, ``u_cmd = (u - a u_prev) / (1 - a)``; a command beyond the limit is
    clamped, counted as a bandwidth saturation, and the model is stepped to the voltage the clamped command
    gives (what the plant will do);
@@ -38,6 +40,9 @@ CI_STG, CI_ELAX, CI_AXO = range(23, 26)
 # ci header: offsets into st
 ST_HIST, ST_V, ST_W, ST_H, ST_SG, ST_UC, ST_ACC, ST_E, ST_Q, ST_AGG = range(26, 36)
 HEADER = 36
+# ci[CI_EXACT]: 0 the unit delay, 1 Newton's method, 2 Newton's method with the effects E held at the last
+# sample's (their slopes 0): the first of two passes, which gives only the effects after the modes
+EXACT_LAGGED_E = 2
 # per stage: type (1 creep, 2 asymmetry), driver (0 input, 1 output), power, first element, elements, and 1 when
 # it acts after the modes (listed after the dynamics table: the modes filter the core and the stages before it)
 STAGE_INTS = 6

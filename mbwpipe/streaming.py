@@ -305,12 +305,16 @@ class Streaming:
         self._fed = False
         if self.layout.passes == 2:  # the second pass: its own engine state, G - 1's, the reference delayed
             self._state1 = self.layout.st0.copy()
-            # pass 1 needs only E1, the effects after the modes at its commands: solved to PASS1_TOL_V (its
-            # commands' error moves E1 by ~1e-7 of itself); the unit-delay loop there cost 0.1 % of range
+            # pass 1 needs only E1, the effects after the modes at its commands: solved to PASS1_TOL_V by one
+            # Newton step with the effects held at the last sample's (their change over one sample moves the
+            # commands by ~0.1 V at 100 Hz, E1 by < 1 nm; on the model itself 0.023 -> 0.025 % of range with a
+            # 373 Hz mode); the unit-delay loop there cost 0.1 % of range
             self._cf1 = self.layout.cf.copy()
             self._cf1[self.layout.ci[S.CF_TOL]] = max(PASS1_TOL_V, float(self.layout.cf[self.layout.ci[S.CF_TOL]]))
             self._ci1 = self.layout.ci.copy()
             self._ci1[S.CI_MAXIT] = min(PASS1_MAXIT, int(self._ci1[S.CI_MAXIT]))
+            if self._ci1[S.CI_EXACT]:
+                self._ci1[S.CI_EXACT] = S.EXACT_LAGGED_E
             self._stats1 = np.zeros(S.STATS, dtype=np.int64)
             self._zi = np.zeros((n, MAX_ORDER))
             self._rdelay = np.zeros((self.layout.preview, n))

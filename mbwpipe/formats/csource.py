@@ -432,7 +432,7 @@ static int engine(double *st, double *wk, long long *stats, const double *y_ref,
     const double tol = first_pass && PASS1_TOL > CF[CI[CF_TOL]] ? PASS1_TOL : CF[CI[CF_TOL]]; /* pass 1: E1 only */
     int i, j, l, a, b, sat = 0, conv, last, bw = 0, clamped, skip = 0, nw = 0;
     long long fp = 0, its;
-    double res0 = 1e300, res, diff;
+    double res0 = 1e300, res, diff, dprev = 0.0;
     if (!prefilter(st, y_ref, rs)) {
         for (j = 0; j < K; j++) u_out[j] = 0.0;
         for (i = 0; i < N; i++) ep_out[i] = 0.0;
@@ -473,7 +473,8 @@ static int engine(double *st, double *wk, long long *stats, const double *y_ref,
             for (j = 0; j < K; j++) du[j] = u[j] - up[j];
             (void)general_step(h, sg, du); /* a step of megavolts leaves NaN: never with clamped commands */
         }
-        if (effects && !last) chain(st, u, h, x, y, E, dE, Ep, 0); /* the last pass: E from the commit below */
+        /* the last pass: E from the commit below; pass 1 holds E at the last sample's (slopes 0) */
+        if (effects && !last && !first_pass) chain(st, u, h, x, y, E, dE, Ep, 0);
         if (last) {
             clamped = 0;
             for (j = 0; j < K; j++) {
@@ -549,7 +550,8 @@ static int engine(double *st, double *wk, long long *stats, const double *y_ref,
             if (fabs(dd[j]) > diff) diff = fabs(dd[j]);
             u[j] = v[j];
         }
-        if (diff <= tol) {
+        /* converged: this correction within tol, or the next one, estimated from the last two's contraction */
+        if (diff <= tol || (nw && diff < 0.5 * dprev && diff * diff <= 0.5 * tol * dprev)) {
             conv = 1;
             last = 1;
             if (nw) { /* the last correction into the state by the step's Jacobian, not by another step */
@@ -562,6 +564,7 @@ static int engine(double *st, double *wk, long long *stats, const double *y_ref,
         } else if (fp >= its) {
             last = 1;
         }
+        dprev = nw ? diff : 0.0;
     }
     if (!exact) stats[3] += 1;
     if (sat || bw) stats[0] += 1;
