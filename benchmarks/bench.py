@@ -486,7 +486,23 @@ def bench_generic_loop() -> None:
          t_loop / t_gen, f"about 4x (_kernels docstring); same output to {diff:.1g} µm")
 
 
+def bench_help() -> None:
+    """`mbwpipe --help` and `mbwpipe COMMAND --help` as a user types them (a new interpreter each time)."""
+    exe = Path(sys.executable).with_name("mbwpipe")
+
+    def timed(*args: str) -> float:
+        return best_of(lambda: subprocess.run(list(args), check=True, capture_output=True), 7)
+
+    t_py = timed(sys.executable, "-c", "pass")
+    t_numpy = timed(sys.executable, "-c", "import numpy")
+    for args in ((), ("compensate",), ("diagnose",)):
+        t = timed(str(exe), *args, "--help")
+        line(f"mbwpipe {' '.join(args + ('--help',))}", f"{t:.3f} s", f"{t_py:.3f} s", t / t_py,
+             f"< 0.3 s (baseline: the interpreter alone; numpy's import alone {t_numpy:.3f} s)")
+
+
 ENTRIES = {
+    "help": lambda tmp: bench_help(),
     "simulate": lambda tmp: bench_simulate(),
     "generic_loop": lambda tmp: bench_generic_loop(),
     "compensator": lambda tmp: bench_compensator(),

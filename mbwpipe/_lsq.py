@@ -17,7 +17,6 @@ differences, in parallel threads: the model kernels release the GIL).
 
 from __future__ import annotations
 
-from typing import Literal
 
 import time
 from collections.abc import Callable, Sequence
@@ -28,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import _threads
+from ._choices import SolverName as SolverName  # the command line's names
 
 FloatArray = NDArray[np.float64]
 
@@ -308,5 +308,4 @@ def levenberg_marquardt(fun: Callable[[FloatArray], FloatArray], jac: Callable[[
 
 STALL_STEPS = 3  # accepted LM steps in a row gaining less than tol: converged
 
-SolverName = Literal["lm", "trf"]
 SOLVERS = {"lm": levenberg_marquardt, "trf": solve_bounded}  # keys: the names of SolverName

@@ -20,7 +20,6 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any, TypeVar
 
-from threadpoolctl import threadpool_limits
 
 from .errors import InputError
 
@@ -99,6 +98,8 @@ def one_blas_thread(func: F) -> F:
     """
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
+        from threadpoolctl import threadpool_limits  # here: the command line's start does not pay for it
+
         with threadpool_limits(limits=1, user_api="blas"):
             return func(*args, **kwargs)
 

@@ -19,16 +19,13 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 from typer import _click  # typer's own copy of Click (typer >= 0.26 does not import click)
-from typer.core import TyperGroup
+from typer.core import TyperGroup, TyperOption
 
 from . import _threads
 
+from ._choices import BaselineName, Campaign, CompensatorName, InitialState, LoopName, Method, OnSaturation, SolverName
 from ._version import __version__
-from ._lsq import SolverName
-from .compensate import BaselineName, CompensatorName, LoopName, OnSaturation
 from .errors import InputError, MbwpipeError
-from .identify import InitialState, Method
-from .scenario import Campaign
 
 
 class _OneLineErrors(TyperGroup):
@@ -36,6 +33,12 @@ class _OneLineErrors(TyperGroup):
 
     def main(self, args: Sequence[str] | None = None, prog_name: str | None = None, complete_var: str | None = None,
              standalone_mode: bool = True, windows_expand_args: bool = True, **extra: Any) -> Any:
+        help_text = self._command_help(list(sys.argv[1:] if args is None else args), prog_name)
+        if help_text is not None:
+            typer.echo(help_text)
+            if standalone_mode:
+                sys.exit(0)
+            return 0
         try:
             rv = super().main(args=args, prog_name=prog_name, complete_var=complete_var, standalone_mode=False,
                               windows_expand_args=windows_expand_args, **extra)
@@ -60,6 +63,28 @@ class _OneLineErrors(TyperGroup):
             sys.exit(code)
         raise typer.Exit(code)
 
+    def _command_help(self, args: list[str], prog_name: str | None) -> str | None:
+        """The help of ``mbwpipe COMMAND ... --help``, formatted without parsing the command line.
+
+        Parsing first validates the command's arguments, for which typer builds pydantic validators: 0.3-0.6 s
+        of imports only to print text.  None where ``--help`` is not a help request (another option's value,
+        after ``--``, or no such command): the normal path then handles it."""
+        if not args or args[0].startswith("-") or "--help" not in args:
+            return None
+        root = _click.Context(self, info_name=prog_name or "mbwpipe")
+        cmd = self.get_command(root, args[0])
+        if cmd is None:
+            return None
+        takes_value = {opt for p in cmd.params if isinstance(p, TyperOption) and not p.is_flag for opt in p.opts}
+        for prev, tok in zip(args[:-1], args[1:]):
+            if tok == "--":
+                return None
+            if tok == "--help":
+                if prev in takes_value:
+                    return None
+                return cmd.get_help(_click.Context(cmd, info_name=args[0], parent=root))
+        return None
+
 
 
 app = typer.Typer(
@@ -68,6 +93,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain help: rich's formatter costs 0.5 s of imports, and `--help` must answer at once
     help="Multivariable Bouc-Wen hysteresis pipeline for multi-axis piezo actuators "
     "(Habineza, Rakotondrabe, Le Gorrec, IEEE TCST 2015).",
 )

@@ -28,7 +28,7 @@ a linear feedforward:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal, get_args
+from typing import Any, get_args
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -36,12 +36,9 @@ from numpy.typing import ArrayLike, NDArray
 from .errors import InputError
 from .formats.rig import DEFAULT_LIMIT_V
 from .model import BoucWenParams, simulate
+from ._choices import BaselineName as BaselineName, CompensatorName as CompensatorName, LoopName as LoopName, OnSaturation as OnSaturation  # the command line's names
 
 FloatArray = NDArray[np.float64]
-CompensatorName = Literal["bouc-wen", "augmented", "linear", "inverse-d"]
-LoopName = Literal["exact", "previous"]
-BaselineName = Literal["linear", "inverse-d", "none"]  # compensators that need no hysteresis model, or none
-OnSaturation = Literal["warn", "stop"]
 COMPENSATORS: tuple[str, ...] = get_args(CompensatorName)
 LOOPS: tuple[str, ...] = get_args(LoopName)
 SINGULAR_RCOND = 1e-10

@@ -60,7 +60,7 @@ from pathlib import Path
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, Literal, get_args
+from typing import Any, get_args
 
 import numpy as np
 from numba import njit
@@ -75,6 +75,7 @@ from .formats.params import ParamsFile
 from .formats.recording import Experiment, Recording
 from .model import BoucWenParams, change_units, free_entries, simulate, simulate_state
 from .paths import decimate_path, external_loops
+from ._choices import InitialState as InitialState, Method as Method  # the command line's names
 
 FloatArray = NDArray[np.float64]
 
@@ -85,8 +86,6 @@ FloatArray = NDArray[np.float64]
 #: or electrode (the coupled output is a scaled copy of the direct one); for
 #: inputs without direct hysteresis (j >= n) A_ij = 0.
 SPLIT_CONVENTION = "proportional: A_ij / D_ij = A_jj / D_jj for i != j (A_ij = 0 where j has no direct transfer)"
-Method = Literal["auto", "staged", "joint"]
-InitialState = Literal["auto", "zero", "rest", "fit"]
 METHODS: tuple[str, ...] = get_args(Method)
 INITIAL_STATES: tuple[str, ...] = get_args(InitialState)
 NULL_RTOL = 1e-6  # singular value ratio under which a direction counts as undetermined

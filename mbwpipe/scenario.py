@@ -31,7 +31,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal, get_args
+from typing import Any, get_args
 
 import numpy as np
 
@@ -41,11 +41,11 @@ from .errors import InputError
 from .formats.recording import Recording
 from .formats.rig import load_rig, parse_rig
 from .formats.truth import Truth
+from ._choices import Campaign as Campaign  # the command line's names
 
 LIBRARY = ("creep", "dynamics", "asymmetry", "drift")
 OPEN_SET = ("play", "sensor")
 CHOICES = ("none", *LIBRARY, "play")  # the single campaign's draws (its sensor-free choice set is kept)
-Campaign = Literal["single", "compound"]
 CAMPAIGNS: tuple[str, ...] = get_args(Campaign)
 COMPOUND_COUNTS = (0.15, 0.3, 0.35, 0.2)  # chances of 0, 1, 2 and 3 library effects in a compound scenario
 OPEN_SET_CHANCE = 0.2

@@ -41,6 +41,22 @@ def test_version_and_help():
     assert run().exit_code == 2  # no command: help and a usage exit
 
 
+def test_command_help_is_formatted_without_parsing(tmp_path):
+    # `COMMAND ... --help` prints the command's help however the rest of the line looks (as click does) ...
+    for args in (("compensate", "--help"), ("compensate", "nope.json", "--help"), ("blind", "--trials", "3", "--help")):
+        res = run(*args)
+        assert res.exit_code == 0, res.output
+        assert res.stdout.startswith(f"Usage: mbwpipe {args[0]} "), res.stdout
+        assert "--quiet" in res.stdout or args[0] == "compensate"
+    # ... but a --help that is another option's value, or after --, is not a help request
+    res = run("evaluate", tmp_path / "missing.mcap", "-o", "--help")
+    assert "Usage:" not in res.stdout
+    assert_clean_error(res, "missing.mcap")
+    assert not (tmp_path / "--help").exists()
+    res = run("nosuch", "--help")
+    assert res.exit_code == 2 and "No such command" in res.stderr
+
+
 @pytest.fixture(scope="module")
 def chain(tmp_path_factory):
     d = tmp_path_factory.mktemp("chain")

@@ -62,3 +62,39 @@ def test_no_import_circle():
     graph = import_graph()
     assert cycles(graph) == []
     assert "mbwpipe._version" in graph["mbwpipe.formats.params"]  # the graph sees relative imports
+
+
+_HEAVY = ("numpy", "numba", "scipy", "pandas", "mcap", "rerun", "pydantic", "rich", "matplotlib", "threadpoolctl")
+
+
+def _loaded_after(code: str) -> set[str]:
+    """The heavy top-level packages a fresh interpreter has loaded after running ``code``."""
+    import subprocess
+    import sys
+
+    probe = f"{code}\nimport sys\nprint('\\nloaded:', *sorted({{m.split('.')[0] for m in sys.modules}}))"
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    return set(out.rpartition("\nloaded:")[2].split()) & set(_HEAVY)
+
+
+def test_help_loads_no_numerics():
+    # issue 14: `mbwpipe --help` and `mbwpipe COMMAND --help` under 0.3 s; numba alone costs 136 ms, typer's
+    # pydantic validators and rich's help formatter 0.3-0.6 s: none of them is needed to print the help
+    assert _loaded_after("import mbwpipe") == set()
+    run = ("import sys\nfrom mbwpipe.cli import app\nsys.argv = ['mbwpipe'{}]\n"
+           "try:\n    app()\nexcept SystemExit as e:\n    assert e.code == 0, e.code")
+    assert _loaded_after(run.format(", '--help'")) == set()
+    for command in ("characterize", "identify", "compensate", "evaluate", "diagnose", "blind", "ingest", "view"):
+        assert _loaded_after(run.format(f", '{command}', '--help'")) == set(), command
+
+
+def test_the_lazy_package_still_gives_its_names():
+    import mbwpipe
+
+    for name in mbwpipe.__all__:
+        assert getattr(mbwpipe, name) is not None
+    assert set(mbwpipe.__all__) <= set(dir(mbwpipe))
+    import pytest
+
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        mbwpipe.nope  # noqa: B018
