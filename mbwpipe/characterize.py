@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import zlib
-from collections.abc import Callable
 
 import numpy as np
 
+from ._progress import Progress
 from ._version import __version__
 from .errors import InputError
 from .formats.recording import Experiment, Recording
@@ -47,7 +47,7 @@ def characterize(
     suite: str = "paper",
     seed: int | None = None,
     amplitude_v: float = 200.0,
-    progress: Callable[[str], None] | None = None,
+    progress: Progress | None = None,
 ) -> Recording:
     """Run suite ``suite`` on the rig ``config``.
 
@@ -61,8 +61,9 @@ def characterize(
         Seed of the sensor noise and effects; default the rig file's seed.
     amplitude_v : float
         Peak voltage of the major loops, V (minor loops take half).
-    progress : callable, optional
-        Called with each experiment's name before it runs.
+    progress : Progress, optional
+        Called with each experiment's name before it runs, and the experiments done of all
+        (:class:`mbwpipe._progress.Progress`).
 
     Returns
     -------
@@ -80,9 +81,9 @@ def characterize(
     seed = config.seed if seed is None else int(seed)
     specs = get_suite(suite, config.inputs, amplitude_v=amplitude_v)
     experiments = []
-    for spec in specs:
+    for done, spec in enumerate(specs):
         if progress is not None:
-            progress(spec.name)
+            progress(spec.name, done=done, total=len(specs))
         t, U = spec.command(len(config.inputs), config.sample_rate_hz)
         run = rig.run(t, U, rng=experiment_rng(seed, spec.name))
         info = spec.describe(config.inputs) | {"n_saturated": run.n_saturated}

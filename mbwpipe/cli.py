@@ -24,6 +24,7 @@ from typer.core import TyperGroup, TyperOption
 from . import _threads
 
 from ._choices import BaselineName, Campaign, CompensatorName, InitialState, LoopName, Method, OnSaturation, SolverName
+from ._progress import Reporter
 from ._version import __version__
 from .errors import InputError, MbwpipeError
 
@@ -156,14 +157,9 @@ def _guard(command: str) -> Callable[[F], F]:
     return deco
 
 
-def _say(quiet: bool) -> Callable[[str], None]:
-    """Progress lines on stderr, each with the seconds since the command started."""
-    if quiet:
-        return lambda _msg: None
-    import time
-
-    t0 = time.perf_counter()
-    return lambda msg: typer.echo(f"  [{time.perf_counter() - t0:6.1f} s] {msg}", err=True)
+def _progress(quiet: bool) -> Reporter:
+    """The stage's progress on stderr: a bar with the time left on a terminal, timestamped lines elsewhere."""
+    return Reporter(quiet=quiet)
 
 
 def _distinct_output(output: Path, *inputs: Path) -> None:
@@ -185,7 +181,7 @@ Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress messages
 Rrd = Annotated[Path | None, typer.Option("--rrd", help="Also write the recording as an .rrd for the rerun viewer.")]
 
 
-def _write_with_rrd(output: Path, rrd: Path | None, rec: Any) -> None:
+def _write_with_rrd(output: Path, rrd: Path | None, rec: Any, *, progress: Reporter | None = None) -> None:
     """Write a recording and, if asked, its .rrd; a failure leaves neither."""
     from .formats.recording import write_recording
 
@@ -193,7 +189,7 @@ def _write_with_rrd(output: Path, rrd: Path | None, rec: Any) -> None:
         from .view import write_rrd
 
         _distinct_output(rrd, output)
-        write_rrd(rrd, rec, name=output.stem)
+        write_rrd(rrd, rec, name=output.stem, progress=progress)
     try:
         write_recording(output, rec)
     except BaseException:
@@ -221,8 +217,9 @@ def characterize(
     from .formats.rig import load_rig
 
     config = load_rig(rig)
-    rec = run(config, suite=suite, seed=seed, amplitude_v=amplitude, progress=_say(quiet))
-    _write_with_rrd(output, rrd, rec)
+    with _progress(quiet) as say:
+        rec = run(config, suite=suite, seed=seed, amplitude_v=amplitude, progress=say)
+        _write_with_rrd(output, rrd, rec, progress=say)
     typer.echo(f"{output}: {len(rec.experiments)} experiments, {rec.n_samples} samples, rig {config.name}, seed {rec.seed}")
 
 
@@ -311,7 +308,8 @@ def identify(
     opts = IdentifyOptions(method=method, experiments=_csv(experiments), decimate=decimate, offsets=offsets,
                            initial_state=initial_state, max_nfev=max_nfev, max_seconds=max_seconds,
                            solver=solver)
-    res = run(rec, opts, progress=_say(quiet))
+    with _progress(quiet) as say:
+        res = run(rec, opts, progress=say)
     save_params(output, parameter_file(res, rec, opts, recording_file=recording))
     tr = res.fit["transfers"]
     direct = [tr[key]["rms_pct"] for key in res.fit["direct_transfers"] if key in tr and tr[key]["rms_pct"]]
@@ -417,11 +415,11 @@ def compensate(
         typer.echo(f"{export}: {cmd.U.shape[0]} commands for inputs {', '.join(params.inputs)}{sat}")
         return
     assert config is not None and output is not None
-    say = _say(quiet)
-    say(f"{len(refs)} references on rig {config.name}, compensator {comp}, baseline {baseline}")
-    run = run_log(params, refs, config, opts, baseline=None if baseline == "none" else baseline, seed=seed,
-                  provenance=provenance | {"rig": config.name})
-    _write_with_rrd(output, rrd, run)
+    with _progress(quiet) as say:
+        say(f"{len(refs)} references on rig {config.name}, compensator {comp}, baseline {baseline}")
+        run = run_log(params, refs, config, opts, baseline=None if baseline == "none" else baseline, seed=seed,
+                      provenance=provenance | {"rig": config.name})
+        _write_with_rrd(output, rrd, run, progress=say)
     n_sat = sum(int(e.info.get("n_saturated", 0)) for e in run.experiments)
     n_bw = sum(int(e.info.get("n_bandwidth_saturated", 0)) for e in run.experiments)
     typer.echo(f"{output}: {len(run.experiments)} runs, {n_sat} saturated samples"
@@ -557,14 +555,16 @@ def diagnose(
     for o in outs:
         _distinct_output(o, *inputs)
     rec = read_recording(recording)
-    say = _say(quiet)
     if params_file is None:
-        say(f"no --params: {LINEAR_CORE}; a hysteresis shows in the remainder (identify gives the classical model)")
+        if not quiet:
+            typer.echo(f"  no --params: {LINEAR_CORE}; a hysteresis shows in the remainder (identify gives the "
+                       "classical model)", err=True)
         core, provenance = linear_core(rec), file_provenance(recording=recording) | {"core": LINEAR_CORE}
     else:
         core, provenance = read_params_file(params_file).params, file_provenance(recording=recording,
                                                                                   params=params_file)
-    res = run(rec, core, progress=say)
+    with _progress(quiet) as say:
+        res = run(rec, core, progress=say)
     gap = dataclasses.replace(res.gap, provenance=provenance)
     texts = [(output, to_json(gap_document(gap)).encode())]
     if report is not None:
@@ -602,7 +602,8 @@ def blind(
     from .formats.blind import blind_document
     from .reports import blind_markdown
 
-    res = run(trials, start=start, jobs=jobs, campaign=campaign, progress=_say(quiet))
+    with _progress(quiet) as say:
+        res = run(trials, start=start, jobs=jobs, campaign=campaign, progress=say)
     write_all_atomic([(output, to_json(blind_document(res)).encode())]
                      + ([(report, blind_markdown(res).encode())] if report is not None else []))
     s = res.score
@@ -652,7 +653,8 @@ def view(
         diag = diagnosis_series(rec, classical, aug.params if aug else classical, aug.effects if aug else ())
     else:
         rec = read_recording(file)
-    views = write_rrd(out, rec, name=file.stem, diagnosis=diag)
+    with _progress(quiet) as say:
+        views = write_rrd(out, rec, name=file.stem, diagnosis=diag, progress=say)
     typer.echo(f"{out}: " + ", ".join(f"{len(v)} {k}" for k, v in views.items() if v))
     if spawn:
         import subprocess

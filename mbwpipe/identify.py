@@ -75,6 +75,7 @@ from .formats.params import ParamsFile
 from .formats.recording import Experiment, Recording
 from .model import BoucWenParams, change_units, free_entries, simulate, simulate_state
 from .paths import decimate_path, external_loops
+from ._progress import Progress, counted
 from ._choices import InitialState as InitialState, Method as Method  # the command line's names
 
 FloatArray = NDArray[np.float64]
@@ -1106,9 +1107,21 @@ def fit_quality(params: BoucWenParams, rec: Recording, *, offsets: bool = True,
 # --------------------------------------------------------------------------
 
 
+def _stage_count(data: Sequence[_Data], rec: Recording, opts: IdentifyOptions) -> int:
+    """The fit stages :func:`identify` will announce: per input moved alone its direct transfer (Eq. 10, for
+    an input with a fed-back state) and its couplings (Eq. 13); the joint refinement where it runs; the
+    identifiability analysis."""
+    m = min(rec.n_outputs, rec.n_inputs)
+    alone = {j for j in range(rec.n_inputs) if any(d.excited == (j,) for d in data)}
+    staged = sum(2 if j < m else 1 for j in alone)
+    has_multi = any(len(d.excited) > 1 for d in data)
+    joint = opts.method == "joint" or (opts.method == "auto" and (has_multi or alone != set(range(rec.n_inputs))))
+    return staged + int(joint) + 1
+
+
 @_threads.one_blas_thread
 def identify(rec: Recording, options: IdentifyOptions | None = None, *,
-             progress: Callable[[str], None] | None = None) -> IdentifyResult:
+             progress: Progress | None = None) -> IdentifyResult:
     """Identify the multivariable Bouc-Wen model of ``rec`` (paper Sec. IV).
 
     Parameters
@@ -1117,8 +1130,9 @@ def identify(rec: Recording, options: IdentifyOptions | None = None, *,
         Experiments with inputs in V and outputs in µm (any other consistent
         units work the same: the fit runs in normalised coordinates).
     options : IdentifyOptions, optional
-    progress : callable, optional
-        Called with the name of each stage as it starts.
+    progress : Progress, optional
+        Called with the name of each fit stage as it starts, and the stages done of all
+        (:class:`mbwpipe._progress.Progress`).
 
     Raises
     ------
@@ -1127,10 +1141,10 @@ def identify(rec: Recording, options: IdentifyOptions | None = None, *,
         admissible class.
     """
     opts = options or IdentifyOptions()
-    say = progress or (lambda _s: None)
     t0 = time.perf_counter()
     deadline = None if opts.max_seconds is None else t0 + opts.max_seconds
     data, units, step, share, moving = _prepare(rec, opts)
+    say = counted(progress, _stage_count(data, rec, opts))
     fit_h0 = opts.initial_state == "fit" or (opts.initial_state == "auto" and rec.source == "lab")
     rest = opts.initial_state == "rest"
     stages: list[dict[str, Any]] = [{"stage": "data", "normalisation": {

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ._progress import Progress
 from .formats.recording import Experiment, Recording
 from .paths import external_loops
 
@@ -63,7 +64,7 @@ def _series(rec: Any, path: str, t: FloatArray, values: FloatArray, names: Seque
 
 
 def build_rrd(path: str | os.PathLike[str], recording: Recording, *, name: str = "recording",
-              diagnosis: dict[str, Any] | None = None) -> dict[str, list[str]]:
+              diagnosis: dict[str, Any] | None = None, progress: Progress | None = None) -> dict[str, list[str]]:
     """Write ``recording`` (and optionally a diagnosis' series) to an .rrd at ``path``; returns the views made.
 
     The entities and the blueprint are those of the module docstring.  The
@@ -79,6 +80,9 @@ def build_rrd(path: str | os.PathLike[str], recording: Recording, *, name: str =
         The recording id of the rerun stream.
     diagnosis : dict, optional
         Per experiment name, its series as :func:`diagnosis_series` returns them.
+    progress : Progress, optional
+        Called with each experiment's name as its series are written, and the experiments done
+        (:class:`mbwpipe._progress.Progress`).
 
     Returns
     -------
@@ -94,7 +98,9 @@ def build_rrd(path: str | os.PathLike[str], recording: Recording, *, name: str =
     views: dict[str, list[Any]] = {"loops": [], "signals": [], "runs": [], "scans": [], "diagnosis": []}
     rr.set_strict_mode(True)
     with rr.RecordingStream("mbwpipe", recording_id=name) as rec:
-        for e in recording.experiments:
+        for done, e in enumerate(recording.experiments):
+            if progress is not None:
+                progress(f"signals of {e.name}", done=done, total=len(recording.experiments))
             base = f"/signals/{e.name}"
             _series(rec, f"{base}/u", e.t, e.U, [f"U_{x} (V)" for x in ins])
             _series(rec, f"{base}/y", e.t, e.Y, [f"{x} (µm)" for x in outs])
@@ -218,7 +224,7 @@ def diagnosis_series(recording: Recording, params: Any, augmented: Any, effects:
 
 
 def write_rrd(path: str | os.PathLike[str], recording: Recording, *, name: str = "recording",
-              diagnosis: dict[str, Any] | None = None) -> dict[str, list[str]]:
+              diagnosis: dict[str, Any] | None = None, progress: Progress | None = None) -> dict[str, list[str]]:
     """:func:`build_rrd` to a temporary file renamed onto ``path``: a failure leaves nothing.
 
     Parameters
@@ -231,6 +237,9 @@ def write_rrd(path: str | os.PathLike[str], recording: Recording, *, name: str =
         The recording id of the rerun stream.
     diagnosis : dict, optional
         Per experiment name, its series as :func:`diagnosis_series` returns them.
+    progress : Progress, optional
+        Called with each experiment's name as its series are written, and the experiments done
+        (:class:`mbwpipe._progress.Progress`).
 
     Returns
     -------
@@ -240,4 +249,4 @@ def write_rrd(path: str | os.PathLike[str], recording: Recording, *, name: str =
     from ._io import atomic_path
 
     with atomic_path(path) as tmp:
-        return build_rrd(tmp, recording, name=name, diagnosis=diagnosis)
+        return build_rrd(tmp, recording, name=name, diagnosis=diagnosis, progress=progress)

@@ -108,7 +108,9 @@ def test_single_measured_sine(tmp_path):
     y = simulate(p, u[:, None])[:, 0] + np.random.default_rng(0).normal(0, 0.01, t.size)
     pd.DataFrame({"t": t, "u_x": u, "y_x": y}).to_csv(tmp_path / "sine.csv", index=False)
     rec = ingest([tmp_path / "sine.csv"])
-    d = diagnose(rec, identify(rec).params)
+    steps = []
+    d = diagnose(rec, identify(rec).params, progress=lambda m, done=None, total=None: steps.append((done, total)))
+    assert steps == [(i, 6) for i in range(6)]  # the six steps, each announced with those done before it
     h = d.gap.heldout
     assert "last 30 %" in h["split"] and len(h["records"]) == 2
     assert d.gap.verdict["effect"] == "none"  # model = data up to noise

@@ -43,7 +43,6 @@ unknown) are left out of every fit and score.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -51,6 +50,7 @@ import numpy as np
 
 from .. import _threads
 
+from .._progress import Progress, counted
 from .._version import __version__
 from ..errors import InputError
 from ..formats.gap import Gap
@@ -93,7 +93,7 @@ class Diagnosis:
 
 
 @_threads.one_blas_thread
-def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str], None] | None = None) -> Diagnosis:
+def diagnose(rec: Recording, params: BoucWenParams, *, progress: Progress | None = None) -> Diagnosis:
     """Diagnose the gap between ``rec`` and the classical model ``params`` (see the module docstring).
 
     Parameters
@@ -102,8 +102,9 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
         The recording, simulated or ingested.
     params : BoucWenParams
         The identified classical model, with the recording's inputs and outputs.
-    progress : callable, optional
-        Called with a line of text at each step.
+    progress : Progress, optional
+        Called with a line of text at each of the six steps, and the steps done
+        (:class:`mbwpipe._progress.Progress`).
 
     Returns
     -------
@@ -114,7 +115,7 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Callable[[str],
     InputError
         Parameters for another device, or nothing to diagnose.
     """
-    say = progress or (lambda _s: None)
+    say = counted(progress, 6)  # the six steps below
     if (params.inputs, params.outputs) != (rec.inputs, rec.outputs):
         raise InputError(f"the parameters are for inputs {list(params.inputs)} / outputs {list(params.outputs)}, "
                          f"the recording has {list(rec.inputs)} / {list(rec.outputs)}")
