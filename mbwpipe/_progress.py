@@ -23,7 +23,7 @@ class Progress(Protocol):
         ...  # pragma: no cover - a protocol
 
 
-def counted(progress: Progress | None, total: int) -> Callable[[str], None]:
+def counted(progress: Progress | None, total: int, *, start: int = 0) -> Callable[[str], None]:
     """A stage's steps numbered: each call says that the previous ones are done.
 
     Parameters
@@ -31,7 +31,9 @@ def counted(progress: Progress | None, total: int) -> Callable[[str], None]:
     progress : Progress, optional
         Where to report (None: nowhere).
     total : int
-        The number of steps the stage will announce.
+        The number of steps of the stage.
+    start : int
+        The steps done before the first call.
 
     Returns
     -------
@@ -40,7 +42,7 @@ def counted(progress: Progress | None, total: int) -> Callable[[str], None]:
     """
     if progress is None:
         return lambda _message: None
-    announced = [0]
+    announced = [start]
 
     def say(message: str) -> None:
         progress(message, done=min(announced[0], total), total=total)

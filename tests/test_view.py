@@ -118,7 +118,7 @@ def test_diagnosis_view(tmp_path, scenario_chain):
     assert res.exit_code == 3 and "not an mbwpipe.gap file" in res.stderr and not (tmp_path / "x.rrd").exists()
 
 
-@pytest.mark.skipif(shutil.which("Xvfb") is None, reason="needs Debian's xvfb and mesa-vulkan-drivers")
+@pytest.mark.skipif(shutil.which("Xvfb") is None, reason="needs Debian's xvfb and mesa-vulkan-drivers (.ci/system-packages installs them)")
 def test_viewer_screenshot_headless(tmp_path, ideal_rec):
     from rerun.experimental import ViewerClient
 
@@ -134,26 +134,33 @@ def test_viewer_screenshot_headless(tmp_path, ideal_rec):
         viewer = subprocess.Popen([exe, "--bind", "127.0.0.1", str(tmp_path / "c.rrd")], env=env,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         png = tmp_path / "shot.png"
-        deadline = time.time() + 60
+        from PIL import Image
+
+        def blank_panels() -> list[tuple[int, int]]:
+            # the loops tab opens first: a 3 x 3 grid of panels below the tab bars, each with a drawn loop
+            img = np.asarray(Image.open(png).convert("L"), dtype=float)
+            body = img[int(0.12 * img.shape[0]):, :]
+            return [(i, j) for i, rows in enumerate(np.array_split(body, 3, axis=0))
+                    for j, cell in enumerate(np.array_split(rows, 3, axis=1)) if cell.max() - np.median(cell) <= 60]
+
+        # on a busy machine the viewer draws its panels one after another: look again until all are drawn
+        deadline = time.time() + 90
+        blank = None
         while time.time() < deadline:
             try:
                 ViewerClient("rerun+http://127.0.0.1:9876/proxy").save_screenshot(str(png))
-                if png.exists() and png.stat().st_size > 0:
-                    break
             except Exception:
                 time.sleep(2.0)
-        if not png.exists():
+                continue
+            if png.exists() and png.stat().st_size > 0:
+                blank = blank_panels()
+                if not blank:
+                    break
+            time.sleep(2.0)
+        if blank is None:
             pytest.skip("the viewer did not come up headless on this machine")
-        from PIL import Image
-
         shutil.copy(png, Path(os.environ.get("MBWPIPE_SCREENSHOT", tmp_path / "copy.png")))
-        img = np.asarray(Image.open(png).convert("L"), dtype=float)
-        # the loops tab opens first: a 3 x 3 grid of panels below the tab bars, each with a drawn loop
-        h, w = img.shape
-        body = img[int(0.12 * h):, :]
-        for rows in np.array_split(body, 3, axis=0):
-            for cell in np.array_split(rows, 3, axis=1):
-                assert cell.max() - np.median(cell) > 60, "a loop panel is blank"
+        assert not blank, f"loop panels blank after 90 s: {blank}"
     finally:
         if viewer is not None:
             viewer.terminate()

@@ -103,8 +103,8 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Progress | None
     params : BoucWenParams
         The identified classical model, with the recording's inputs and outputs.
     progress : Progress, optional
-        Called with a line of text at each of the six steps, and the steps done
-        (:class:`mbwpipe._progress.Progress`).
+        Called with a line of text at each step, and the steps done of all (the last step counts one per
+        held-out record; :class:`mbwpipe._progress.Progress`).
 
     Returns
     -------
@@ -115,17 +115,15 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Progress | None
     InputError
         Parameters for another device, or nothing to diagnose.
     """
-    say = counted(progress, 6)  # the six steps below
     if (params.inputs, params.outputs) != (rec.inputs, rec.outputs):
         raise InputError(f"the parameters are for inputs {list(params.inputs)} / outputs {list(params.outputs)}, "
                          f"the recording has {list(rec.inputs)} / {list(rec.outputs)}")
-    say("classical model on every record")
+    if progress is not None:  # before the count is known: it depends on the records
+        progress("classical model on every record")
     recs = [r for r in records(rec, params) if r.excited or r.t[-1] - r.t[0] > MIN_RECORD_S]
     if not recs:
         raise InputError("no record to diagnose: nothing moves and nothing lasts")
     sigma = noise_floor(recs)
-    say("where: residual by segment, rate and band")
-    where = localise(recs, rec, sigma)
     # held-out units: records, or the two parts of a single record
     units: list[tuple[int, np.ndarray]] = []
     split_note = None
@@ -137,6 +135,10 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Progress | None
                       "through the earlier part so that the hysteresis state carries over")
     else:
         units = [(q, r.keep) for q, r in enumerate(recs)]
+    # the steps: the classical model (done), where, which, the linear gap, the refit, then one per held-out unit
+    say = counted(progress, 5 + len(units), start=1)
+    say("where: residual by segment, rate and band")
+    where = localise(recs, rec, sigma)
     excitation = {
         "creep": any(r.hold for r in recs) or any(r.t[-1] - r.t[0] >= CREEP_MIN_S for r in recs),
         "dynamics": any(r.fast for r in recs),
@@ -171,7 +173,7 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Progress | None
     full = refit_model(problem, layout, everything, max_nfev=full_evals if chosen else 1)
     say("how far: held-out gap before and after, both models refitted without each record")
     held = heldout(design, units, recs, rec, params, chosen, axes_idx, full, structure(layout), problems,
-                   split_note, sigma, fold_evals=fold_evals)
+                   split_note, sigma, fold_evals=fold_evals, on_fold=say)
     aug_params = full.params if chosen else params
     effects = [*full.tables, *(e for e in lin_effects if e["type"] == "drift")]
     gap = Gap(

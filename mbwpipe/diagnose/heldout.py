@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from concurrent.futures import ThreadPoolExecutor
@@ -72,7 +72,7 @@ def structure(layout: Layout) -> tuple[Any, ...]:
 def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], rec: Recording,
             params: BoucWenParams, chosen: Sequence[str], effect_axes: dict[str, list[int]], full: Refit,
             full_structure: tuple[Any, ...], problems: dict[bool, Problem], split_note: str | None, sigma: FloatArray, *,
-            fold_evals: int = FOLD_EVALS) -> dict[str, Any]:
+            fold_evals: int = FOLD_EVALS, on_fold: Callable[[str], None] | None = None) -> dict[str, Any]:
     """The ``heldout`` section: each unit predicted by models refitted (and the effects chosen) without it.
 
     Per held-out unit the effects are chosen again on the other units (linearised selection); the classical
@@ -109,6 +109,8 @@ def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], re
         Noise floor per output, µm.
     fold_evals : int
         Budget of residual evaluations of each fold's refit (:func:`.refit.budgets`).
+    on_fold : callable, optional
+        Called with a line of text as each held-out unit's refits are done (in the units' order).
 
     Returns
     -------
@@ -126,9 +128,14 @@ def heldout(design: Design, units: Sequence[Unit], records: Sequence[Record], re
     full_J = None if full.result.jac is None else KeptJacobian.split(problems[DRIFT in chosen], everything,
                                                                       full.result.jac)
     full_key = (tuple(sorted(chosen)), full_structure)
+    errs = []
     with ThreadPoolExecutor(max_workers=_threads.workers(len(units))) as pool:
-        errs = list(pool.map(lambda u: _fold(u, design, units, params, rec, problems, before_J, full_J, full_key,
-                                             chosen, effect_axes, fold_evals), everything))
+        for u, err in enumerate(pool.map(lambda u: _fold(u, design, units, params, rec, problems, before_J, full_J,
+                                                         full_key, chosen, effect_axes, fold_evals), everything)):
+            errs.append(err)
+            if on_fold is not None:
+                on_fold(f"held out {records[units[u][0]].name}"
+                        + ("" if split_note is None else f" (part {u + 1})") + ": refitted without it")
     before = np.sum([e[0] for e in errs], axis=0)
     after = np.sum([e[1] for e in errs], axis=0)
     rows = sum(plain.rows[u].size for u in everything)
