@@ -452,7 +452,8 @@ def evaluate(
     from ._io import to_json, write_all_atomic
     from .evaluate import evaluate_files
     from .formats.metrics import metrics_document
-    from .reports import metrics_markdown
+    from .formats.recording import read_recording
+    from .reports import metrics_report
 
     for r in recordings:
         _distinct_output(output, r)
@@ -460,7 +461,8 @@ def evaluate(
             _distinct_output(report, r)
     m = evaluate_files(recordings)
     text = to_json(metrics_document(m)).encode()
-    write_all_atomic([(output, text)] + ([(report, metrics_markdown(m).encode())] if report is not None else []))
+    write_all_atomic([(output, text)] + (metrics_report(m, report, recordings=[read_recording(r) for r in recordings])
+                                         if report is not None else []))
     parts = []
     if m.before is not None:
         parts.append("before: " + ", ".join(f"h/H {k} {v['ratio_pct']:.1f} %" for k, v in
@@ -522,7 +524,7 @@ def diagnose(
     from .formats.gap import gap_document
     from .formats.params import params_to_json, read_params_file
     from .formats.recording import read_recording
-    from .reports import gap_markdown
+    from .reports import gap_report
 
     outs = [p for p in (output, report, augmented) if p is not None]
     if len({p.resolve() for p in outs}) != len(outs):
@@ -542,7 +544,7 @@ def diagnose(
     gap = dataclasses.replace(res.gap, provenance=provenance)
     texts = [(output, to_json(gap_document(gap)).encode())]
     if report is not None:
-        texts.append((report, gap_markdown(gap).encode()))
+        texts += gap_report(gap, report)
     if augmented is not None:
         aug = augmented_params_file(res, classical=LINEAR_CORE if params_file is None else params_file.name,
                                     recording=recording.name)
@@ -574,11 +576,11 @@ def blind(
     from ._io import to_json, write_all_atomic
     from .blind import blind as run
     from .formats.blind import blind_document
-    from .reports import blind_markdown
+    from .reports import blind_report
 
     res = run(trials, start=start, jobs=jobs, campaign=campaign, progress=_say(quiet))
     write_all_atomic([(output, to_json(blind_document(res)).encode())]
-                     + ([(report, blind_markdown(res).encode())] if report is not None else []))
+                     + (blind_report(res, report) if report is not None else []))
     s = res.score
     med = s["heldout_shrinkage"]["median"]
     ex = s["heldout_excess_shrinkage"]["median"]

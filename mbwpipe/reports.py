@@ -1,12 +1,17 @@
 """Reports for people: the Markdown account of each result file (metrics, diagnosis, blind check).
 
-Each function takes the result as its file format's dataclass and returns
-Markdown text; the figures are those of the file, formatted, nothing new is
-computed here.
+Each ``*_markdown`` function takes the result as its file format's dataclass
+and returns Markdown text; the figures are those of the file, formatted,
+nothing new is computed here.  Each ``*_report`` function returns the files
+of a report: its Markdown and the SVG figures it links (:mod:`mbwpipe.figures`),
+named by the report's stem (``report.md`` -> ``report_loops.svg``) and
+linked relatively, for the caller to write together.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import json
@@ -15,13 +20,63 @@ from .evaluate import PAPER_SOURCE
 from .formats.blind import BlindResult, blind_document
 from .formats.gap import Gap, gap_document
 from .formats.metrics import Metrics, metrics_document
+from .formats.recording import Recording
+
+#: A report's files: its Markdown first, then its figures, each (path, bytes).
+ReportFiles = list[tuple[Path, bytes]]
+
+
+def figure_path(report: str | Path, name: str) -> Path:
+    """The file of figure ``name`` of a report: beside it, named by its stem (``a/report.md`` -> ``a/report_loops.svg``).
+
+    Parameters
+    ----------
+    report : str or Path
+        The report's Markdown file.
+    name : str
+        The figure's name (``loops``, ``lissajous`` ...).
+
+    Returns
+    -------
+    Path
+        The SVG file.
+    """
+    p = Path(report)
+    return p.with_name(f"{p.stem}_{name}.svg")
+
+
+def _link(target: str) -> str:
+    """A Markdown link target: in angle brackets where the name has spaces or parentheses."""
+    return f"<{target}>" if any(c in target for c in " ()<>") else target
+
+
+def _figure_files(report: str | Path, renders: Sequence[tuple[str, Callable[[], bytes | None]]]
+                  ) -> tuple[dict[str, str], ReportFiles]:
+    """Render each figure; the relative link of each one drawn (by name) and the files."""
+    links: dict[str, str] = {}
+    files: ReportFiles = []
+    for name, render in renders:
+        svg = render()
+        if svg is not None:
+            path = figure_path(report, name)
+            links[name] = _link(path.name)
+            files.append((path, svg))
+    return links, files
+
+
+def _image(links: Mapping[str, str], name: str, alt: str, caption: str) -> list[str]:
+    """The Markdown lines of figure ``name`` (none when it was not drawn)."""
+    if name not in links:
+        return []
+    return [f"![{alt}]({links[name]})", "", caption, ""]
 
 
 def _f(v: float | None, fmt: str = "{:.2f}") -> str:
     return "–" if v is None else fmt.format(v)
 
 
-def metrics_markdown(m: Metrics, *, title: str = "mbwpipe evaluation") -> str:
+def metrics_markdown(m: Metrics, *, title: str = "mbwpipe evaluation", figures: Mapping[str, str] | None = None
+                     ) -> str:
     """The evaluation for a person: Table I side by side with the paper, loops, tracking errors, loop closure.
 
     Parameters
@@ -30,6 +85,9 @@ def metrics_markdown(m: Metrics, *, title: str = "mbwpipe evaluation") -> str:
         The figures of :func:`mbwpipe.evaluate.evaluate`.
     title : str
         The report's heading.
+    figures : mapping of str to str, optional
+        Relative links of the SVG figures drawn, by name (``loops``, ``lissajous``, ``fast``), as
+        :func:`metrics_report` makes them; None: a report without figures.
 
     Returns
     -------
@@ -53,6 +111,14 @@ def metrics_markdown(m: Metrics, *, title: str = "mbwpipe evaluation") -> str:
         L += ["", "Column *0.1 µm* rounds h, H_cpl and H to 0.1 µm as the paper prints them (its 0.0 entries "
               "mean below 0.05 µm); *augmented* is the compensator with the diagnosed effects (mbwpipe "
               "diagnose), beyond the paper.", ""]
+    links = figures or {}
+    if "loops" in links:
+        L += ["## Loops before and after compensation (the paper's Fig. 6 and 9)", ""]
+        L += _image(links, "loops", "Direct and coupling loops before and after compensation",
+                    "Left: each output (µm) against each input (V), open loop, the external loops measured above. "
+                    "Right: each output (µm) against each reference (µm), one run per moving axis and compensator "
+                    "(the linear baseline left out: it keeps the open loop's shape). Each panel has its own scale "
+                    "and writes its h/H or H_cpl/H; points are means of consecutive samples.")
     for label, block in [("before compensation", metrics.get("before"))] + [
             (f"after compensation: `{c}`", b) for c, b in metrics.get("after", {}).items()]:
         if not block:
@@ -77,6 +143,16 @@ def metrics_markdown(m: Metrics, *, title: str = "mbwpipe evaluation") -> str:
         L.append("")
     if "tracking" in metrics:
         L += _tracking_by_compensator(metrics["tracking"])
+    if "lissajous" in links:
+        L += ["## The Lissajous scan (the paper's Fig. 10)", ""]
+        L += _image(links, "lissajous", "Lissajous scan against its reference, per compensator",
+                    "The scan y against x (µm), each axis against time and the tracking error against time "
+                    "(µm, s), per compensator, with the linear feedforward baseline; the reference dashed.")
+    if "fast" in links:
+        L += ["## Tracking at scan rates", ""]
+        L += _image(links, "fast", "Fast Lissajous and raster scans against their references, per compensator",
+                    "One row per fast reference: the scan (µm) and the tracking error on each moving axis "
+                    "against time (µm, s), per compensator.")
     if "loop_closure" in metrics:
         L += ["## Closing the algebraic loop U -> H(U) -> U", "",
               "Model tracking error (plant = model, no noise) of the two ways to close the loop:", "",
@@ -122,13 +198,16 @@ def _tracking_by_compensator(tracking: dict[str, Any]) -> list[str]:
     return L + [""]
 
 
-def gap_markdown(g: Gap) -> str:
+def gap_markdown(g: Gap, *, figures: Mapping[str, str] | None = None) -> str:
     """A diagnosis for a person: the verdict, the candidates, the held-out gap, where the residual lies.
 
     Parameters
     ----------
     g : Gap
         The diagnosis of :func:`mbwpipe.diagnose.diagnose`.
+    figures : mapping of str to str, optional
+        Relative links of the SVG figures drawn, by name (``attribution``, ``residual``), as
+        :func:`gap_report` makes them; None: a report without figures.
 
     Returns
     -------
@@ -154,6 +233,11 @@ def gap_markdown(g: Gap) -> str:
               "|---|---:|"]
         L += [f"| {e} | {100 * sh:.0f} % |" for e, sh in att["shares"].items()]
         L += [f"| remaining | {100 * att['remaining_share']:.0f} % |", ""]
+    links = figures or {}
+    L += _image(links, "attribution", "Share of the gap per found effect; held-out RMS before and after",
+                "Left: each found effect's share of the classical model's excess residual power over the noise "
+                "floor (%). Right: the held-out RMS per output before and after the chosen effects, with the "
+                "noise floor (µm).")
     L += ["## Which: candidate effects", "",
           "| candidate | status | best form alone | explained fraction of the excess (alone) | in the model |",
           "|---|---|---|---:|---|"]
@@ -188,6 +272,9 @@ def gap_markdown(g: Gap) -> str:
         L.append(f"- **{key}**: {row}")
     nf = report["where"]["noise_floor_um"]
     L += ["", "Noise floor: " + ", ".join(f"{k} {1000 * x:.1f} nm" for k, x in nf.items()) + ".", ""]
+    L += _image(links, "residual", "Classical residual by transfer and segment class",
+                "The same as a map: the RMS in µm in each cell, coloured by its ratio to the noise floor "
+                "(grey: no samples of that class).")
     if report["augmented"]["effects"]:
         L += ["## Augmented model", "", report["augmented"].get("note", "the chosen effects") + "."]
         fit = report["augmented"].get("refit")
@@ -201,13 +288,16 @@ def gap_markdown(g: Gap) -> str:
     return "\n".join(L)
 
 
-def blind_markdown(b: BlindResult) -> str:
+def blind_markdown(b: BlindResult, *, figures: Mapping[str, str] | None = None) -> str:
     """A blind check for a person: accuracy, false alarms, shrinkage, confusion matrix, smallest effects.
 
     Parameters
     ----------
     b : BlindResult
         The result of :func:`mbwpipe.blind.blind`.
+    figures : mapping of str to str, optional
+        Relative links of the SVG figures drawn, by name (``shrinkage``, ``confusion``), as
+        :func:`blind_report` makes them; None: a report without figures.
 
     Returns
     -------
@@ -239,6 +329,11 @@ def blind_markdown(b: BlindResult) -> str:
         med = hs["median_per_effect"].get(eff)
         L.append(f"| {eff} | {v['trials']} | {pct(v['recall'])} | {pct(v['precision'])} | {v['false_named']} | "
                  f"{pct(med)} | {pct(hx['median_per_effect'].get(eff))} |")
+    links = figures or {}
+    if "shrinkage" in links:
+        L += [""] + _image(links, "shrinkage", "Held-out shrinkage per hidden effect",
+                           "The held-out shrinkage on each hidden effect's axes, of the RMS and of the excess over "
+                           "the noise floor (%): a box (quartiles) and every trial.")[:-1]
     L += ["", "## Confusion matrix of the trials with at most one hidden effect (rows: truth, columns: dominant "
           "verdict)", ""]
     cols = list(next(iter(s["confusion"].values())).keys())
@@ -246,7 +341,82 @@ def blind_markdown(b: BlindResult) -> str:
     L.append("|---|" + "---:|" * len(cols))
     for t, row in s["confusion"].items():
         L.append(f"| {t} | " + " | ".join(str(row[c]) for c in cols) + " |")
+    if "confusion" in links:
+        L += [""] + _image(links, "confusion", "Confusion matrix: hidden effect against dominant verdict",
+                           "The same counts as a map (rows: hidden effect, columns: dominant verdict).")[:-1]
     L += ["", "## Smallest effect detected", ""]
     for eff, v in s["smallest_detected"].items():
         L.append(f"- {eff}: {v['key']} = {v['value']:.4g} ({v['variant']}, seed {v['seed']})")
     return "\n".join(L) + "\n"
+
+
+def metrics_report(m: Metrics, report: str | Path, *, recordings: Sequence[Recording],
+                   title: str = "mbwpipe evaluation") -> ReportFiles:
+    """The evaluation report's files: its Markdown and the figures it links (loops, Lissajous scan, scan rates).
+
+    Parameters
+    ----------
+    m : Metrics
+        The figures of :func:`mbwpipe.evaluate.evaluate`.
+    report : str or Path
+        The Markdown file; the figures go beside it (:func:`figure_path`).
+    recordings : sequence of Recording
+        The recordings and run logs ``m`` was evaluated from (the figures draw their experiments).
+    title : str, optional
+        The report's heading.
+
+    Returns
+    -------
+    list of (Path, bytes)
+        The report, then each figure drawn, for the caller to write together.
+    """
+    from . import figures
+
+    links, files = _figure_files(report, [("loops", lambda: figures.loops_svg(m, recordings)),
+                                          ("lissajous", lambda: figures.lissajous_svg(m, recordings)),
+                                          ("fast", lambda: figures.fast_tracking_svg(m, recordings))])
+    return [(Path(report), metrics_markdown(m, title=title, figures=links).encode())] + files
+
+
+def gap_report(g: Gap, report: str | Path) -> ReportFiles:
+    """The diagnosis report's files: its Markdown and the figures it links (attribution, residual map).
+
+    Parameters
+    ----------
+    g : Gap
+        The diagnosis of :func:`mbwpipe.diagnose.diagnose`.
+    report : str or Path
+        The Markdown file; the figures go beside it (:func:`figure_path`).
+
+    Returns
+    -------
+    list of (Path, bytes)
+        The report, then each figure drawn, for the caller to write together.
+    """
+    from . import figures
+
+    links, files = _figure_files(report, [("attribution", lambda: figures.attribution_svg(g)),
+                                          ("residual", lambda: figures.residual_svg(g))])
+    return [(Path(report), gap_markdown(g, figures=links).encode())] + files
+
+
+def blind_report(b: BlindResult, report: str | Path) -> ReportFiles:
+    """The blind check's report files: its Markdown and the figures it links (shrinkage, confusion matrix).
+
+    Parameters
+    ----------
+    b : BlindResult
+        The result of :func:`mbwpipe.blind.blind`.
+    report : str or Path
+        The Markdown file; the figures go beside it (:func:`figure_path`).
+
+    Returns
+    -------
+    list of (Path, bytes)
+        The report, then each figure drawn, for the caller to write together.
+    """
+    from . import figures
+
+    links, files = _figure_files(report, [("shrinkage", lambda: figures.shrinkage_svg(b)),
+                                          ("confusion", lambda: figures.confusion_svg(b))])
+    return [(Path(report), blind_markdown(b, figures=links).encode())] + files
