@@ -13,7 +13,7 @@ paper: $(OUT)/report.md $(OUT)/gap.json views
 	@sed -n '/^## Table I/,/^Column/p' $(OUT)/report.md
 	@sed -n '/^| reference | axis | /,/^$$/p' $(OUT)/report.md
 	@sed -n '3p' $(OUT)/gap.md
-	@echo "paper pipeline done: report in $(OUT)/report.md, figures in $(OUT)/metrics.json, gap in $(OUT)/gap.md"
+	@echo "paper pipeline done: report in $(OUT)/report.md (its SVG figures beside it, report_*.svg), numbers in $(OUT)/metrics.json, gap in $(OUT)/gap.md (gap_*.svg)"
 
 # Sec. VI-B-1: characterisation (major and minor loops, multi-input run; the
 # standard suite adds holds and fast triangles)
@@ -34,12 +34,13 @@ $(OUT)/run.mcap: $(OUT)/params.json
 $(OUT)/run_augmented.mcap: $(OUT)/augmented.json
 	$(MBW) compensate $< --compensator augmented --baseline none --rig $(RIG) --seed $(SEED) --reference paper --reference fast -o $@
 
-# Table I and the tracking errors, as JSON and as a Markdown report
+# Table I and the tracking errors, as JSON and as a Markdown report with its figures (report_loops.svg,
+# report_lissajous.svg, report_fast.svg: Fig. 6, 9, 10 and the scan rates; written by the same command)
 $(OUT)/metrics.json $(OUT)/report.md &: $(OUT)/characterization.mcap $(OUT)/run.mcap $(OUT)/run_augmented.mcap
 	$(MBW) evaluate $^ -o $(OUT)/metrics.json --report $(OUT)/report.md
 
 # Beyond the paper: where the classical model misses the rig, which effect
-# causes it, how far the gap shrinks once it is added (held-out)
+# causes it, how far the gap shrinks once it is added (held-out); gap.md's figures gap_*.svg beside it
 # (one run writes all three: a grouped target, so that make re-reads their times after it)
 $(OUT)/gap.json $(OUT)/gap.md $(OUT)/augmented.json &: $(OUT)/characterization.mcap $(OUT)/params.json
 	$(MBW) diagnose $< --params $(OUT)/params.json -o $(OUT)/gap.json --report $(OUT)/gap.md --augmented $(OUT)/augmented.json
