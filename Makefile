@@ -13,11 +13,12 @@ SOURCES := $(shell find mbwpipe -name '*.py' -o -name '*.toml')
 
 all: paper blind
 
+# the cluster extra (dask's distributed) too, so that the tests of blind/sweep --scheduler run
 # uv installs the same packages as pip, in parallel (fresh machine: 26 s against pip's 81 s); pip if uv cannot
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet uv && $(BIN)/python -m uv pip install --quiet --python $(BIN)/python -e '.[test]' \
-	  || $(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet uv && $(BIN)/python -m uv pip install --quiet --python $(BIN)/python -e '.[test,cluster]' \
+	  || $(BIN)/python -m pip install --quiet -e '.[test,cluster]'
 	@touch $@
 
 install: $(STAMP)

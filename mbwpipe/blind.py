@@ -12,19 +12,17 @@ precision and recall; exact-set accuracy over all trials, over the
 single-effect and over the compound ones; false alarms on scenarios with
 no effect at all; open-set effects named as known ones; and the held-out
 shrinkage per effect class on the axes that effect acts on.  Trials run in
-parallel processes on the available cores.
+parallel processes on the available cores, or on a Dask cluster (:mod:`mbwpipe._backend`); either way
+the results are gathered in seed order, so the score does not depend on where they ran.
 """
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
 
-from . import _threads
 from .errors import InputError
 from .formats.blind import BlindResult
 
@@ -195,8 +193,8 @@ def _line(res: dict[str, Any]) -> str:
 
 
 def blind(trials: int, *, start: int = 0, jobs: int = 0, suite: str = "standard", campaign: str = "compound",
-          progress: Callable[[str], None] | None = None) -> BlindResult:
-    """Run ``trials`` blind trials with seeds start, start+1, ... on ``jobs`` processes (0: all cores).
+          scheduler: str | None = None, progress: Callable[[str], None] | None = None) -> BlindResult:
+    """Run ``trials`` blind trials with seeds start, start+1, ... on ``jobs`` processes (0: all cores) or a cluster.
 
     Parameters
     ----------
@@ -205,11 +203,14 @@ def blind(trials: int, *, start: int = 0, jobs: int = 0, suite: str = "standard"
     start : int, optional
         First seed, >= 0.
     jobs : int, optional
-        Worker processes; 0 uses every core.
+        Worker processes; 0 uses every core (ignored with ``scheduler``).
     suite : str, optional
         The protocol suite of every scenario.
     campaign : str, optional
         ``compound`` (0-3 effects in drawn forms, the default) or ``single`` (:mod:`mbwpipe.scenario`).
+    scheduler : str, optional
+        Address of a Dask scheduler (``tcp://HOST:8786``): the trials run on its workers
+        (:func:`mbwpipe._backend.map_in_order`); None: local processes.  The score is the same either way.
     progress : callable, optional
         Called with one line per finished trial (hidden effects -> named effects).
 
@@ -221,32 +222,24 @@ def blind(trials: int, *, start: int = 0, jobs: int = 0, suite: str = "standard"
     Raises
     ------
     InputError
-        ``trials`` < 1, ``jobs`` < 0 or ``start`` < 0, or an unknown suite or campaign.
+        ``trials`` < 1, ``jobs`` < 0 or ``start`` < 0, an unknown suite or campaign, or a scheduler that
+        cannot be reached (or ``distributed`` not installed).
     IdentificationError
         A scenario whose classical model cannot be identified.
     """
+    from ._backend import map_in_order
+    from .protocols import SUITES
     from .scenario import CAMPAIGNS
 
     if trials < 1 or jobs < 0 or start < 0:
         raise InputError(f"blind needs trials >= 1, jobs >= 0 and start >= 0, got {trials}, {jobs}, {start}")
     if campaign not in CAMPAIGNS:
         raise InputError(f"campaign must be one of {', '.join(CAMPAIGNS)}, got {campaign!r}")
+    if suite not in SUITES:
+        raise InputError(f"unknown suite {suite!r} (known: {', '.join(sorted(SUITES))})")
     seeds = list(range(start, start + trials))
-    workers = jobs or os.cpu_count() or 1
-    results: list[dict[str, Any]] = []
-    if workers == 1 or trials == 1:
-        for s in seeds:
-            results.append(run_trial(s, suite, campaign))
-            if progress:
-                progress(_line(results[-1]))
-    else:
-        import multiprocessing as mp
-
-        with _threads.shared_by(min(workers, trials)), ProcessPoolExecutor(max_workers=workers,
-                                                                           mp_context=mp.get_context("spawn")) as pool:
-            for res in pool.map(run_trial, seeds, [suite] * len(seeds), [campaign] * len(seeds)):
-                results.append(res)
-                if progress:
-                    progress(_line(res))
+    say = (lambda _i, res: progress(_line(res))) if progress else None
+    results = map_in_order(run_trial, [(s, suite, campaign) for s in seeds], jobs=jobs, scheduler=scheduler,
+                           progress=say)
     return BlindResult(suite=suite, campaign=campaign, seeds=(start, start + trials - 1), score=score(results),
                        trials=tuple(results))

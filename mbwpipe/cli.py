@@ -157,6 +157,9 @@ def _csv(value: str | None) -> tuple[str, ...] | None:
 
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress messages.")]
 Rrd = Annotated[Path | None, typer.Option("--rrd", help="Also write the recording as an .rrd for the rerun viewer.")]
+Scheduler = Annotated[str | None, typer.Option("--scheduler", help="Run on the Dask cluster of this scheduler "
+                                               "(tcp://HOST:8786; needs mbwpipe[cluster]) instead of local "
+                                               "processes; --jobs is then ignored.")]
 
 
 def _write_with_rrd(output: Path, rrd: Path | None, rec: Any) -> None:
@@ -568,6 +571,7 @@ def blind(
                                                "from several variants) or single (one effect, default forms).")
                         ] = "compound",
     jobs: Annotated[int, typer.Option("--jobs", help="Parallel processes (0: all cores).")] = 0,
+    scheduler: Scheduler = None,
     quiet: Quiet = False,
 ) -> None:
     """Check the diagnosis blind: scenarios with withheld effects, scored against their sealed truth."""
@@ -576,7 +580,7 @@ def blind(
     from .formats.blind import blind_document
     from .reports import blind_markdown
 
-    res = run(trials, start=start, jobs=jobs, campaign=campaign, progress=_say(quiet))
+    res = run(trials, start=start, jobs=jobs, campaign=campaign, scheduler=scheduler, progress=_say(quiet))
     write_all_atomic([(output, to_json(blind_document(res)).encode())]
                      + ([(report, blind_markdown(res).encode())] if report is not None else []))
     s = res.score
