@@ -595,6 +595,51 @@ def blind(
 
 
 @app.command()
+@_guard("sweep")
+def sweep(
+    params_file: Annotated[Path, typer.Argument(metavar="PARAMS", help="Parameter file (.json) from identify: the "
+                                                "compensator's model and the centre of the plants.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Figures to write (.json).")],
+    report: Annotated[Path | None, typer.Option("--report", help="Markdown report to write.")] = None,
+    plants: Annotated[int, typer.Option("--plants", help="Number of perturbed plants.")] = 20,
+    spread: Annotated[float, typer.Option("--spread", help="Relative half-width of the uniform perturbation of "
+                                          "each entry of D, A, B, Gamma (0.1: ±10 %), in [0, 1).")] = 0.1,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the perturbations.")] = 0,
+    rig: Annotated[str | None, typer.Option("--rig", help="Rig around each plant's core (TOML or built-in name; "
+                                            "its model is replaced). Default: the bare model, no noise, no "
+                                            "effects.")] = None,
+    jobs: Annotated[int, typer.Option("--jobs", help="Parallel processes (0: all cores).")] = 0,
+    scheduler: Scheduler = None,
+    quiet: Quiet = False,
+) -> None:
+    """Table I after compensation over plants perturbed around a parameter file, its compensator unchanged."""
+    from ._io import file_provenance, to_json, write_all_atomic
+    from .formats.params import read_params_file
+    from .formats.rig import load_rig
+    from .formats.sweep import sweep_document
+    from .reports import sweep_markdown
+    from .sweep import sweep as run
+
+    _distinct_output(output, params_file)
+    if report is not None:
+        _distinct_output(report, params_file)
+    doc = read_params_file(params_file)
+    config = load_rig(rig) if rig is not None else None
+    res = run(doc.params, plants=plants, spread=spread, seed=seed, rig=config, jobs=jobs, scheduler=scheduler,
+              provenance={"stage": "sweep", "mbwpipe_version": __version__, **file_provenance(params=params_file)},
+              progress=_say(quiet))
+    write_all_atomic([(output, to_json(sweep_document(res)).encode())]
+                     + ([(report, sweep_markdown(res).encode())] if report is not None else []))
+    h = res.summary["hysteresis"]
+    typer.echo(f"{output}: {plants} plants at ±{100 * spread:g} %, h/H after compensation, median (5-95 %): "
+               + ", ".join(f"{k} {_pct(v['median'])} ({_pct(v['p5'])}-{_pct(v['p95'])})" for k, v in h.items()))
+
+
+def _pct(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f} %"
+
+
+@app.command()
 @_guard("view")
 def view(
     file: Annotated[Path, typer.Argument(help="A recording or run log (.mcap), or a diagnosis (.json).")],

@@ -1,4 +1,4 @@
-"""Reports for people: the Markdown account of each result file (metrics, diagnosis, blind check).
+"""Reports for people: the Markdown account of each result file (metrics, diagnosis, blind check, sweep).
 
 Each function takes the result as its file format's dataclass and returns
 Markdown text; the figures are those of the file, formatted, nothing new is
@@ -15,6 +15,7 @@ from .evaluate import PAPER_SOURCE
 from .formats.blind import BlindResult, blind_document
 from .formats.gap import Gap, gap_document
 from .formats.metrics import Metrics, metrics_document
+from .formats.sweep import SweepResult, sweep_document
 
 
 def _f(v: float | None, fmt: str = "{:.2f}") -> str:
@@ -249,4 +250,38 @@ def blind_markdown(b: BlindResult) -> str:
     L += ["", "## Smallest effect detected", ""]
     for eff, v in s["smallest_detected"].items():
         L.append(f"- {eff}: {v['key']} = {v['value']:.4g} ({v['variant']}, seed {v['seed']})")
+    return "\n".join(L) + "\n"
+
+
+def sweep_markdown(s: SweepResult) -> str:
+    """A compensator's sweep over perturbed plants for a person: per ratio its median and 5-95 % range.
+
+    Parameters
+    ----------
+    s : SweepResult
+        The result of :func:`mbwpipe.sweep.sweep`.
+
+    Returns
+    -------
+    str
+        Markdown text.
+    """
+    doc = sweep_document(s)
+    prov = doc["provenance"]
+    src = prov.get("params", "the parameters")
+    L = ["# mbwpipe sweep: one parameter file's compensator on perturbed plants", "",
+         f"The `{doc['compensator']}` compensator of {src}, built from its unperturbed parameters, on "
+         f"{doc['plants']} plants whose D, A, B and Gamma entries are each multiplied by 1 + "
+         f"{doc['spread']:g} u, u {doc['distribution']} on [-1, 1] (±{100 * doc['spread']:g} %, seed "
+         f"{doc['seed']}); plant surroundings: rig `{doc['rig']}`; references `{doc['reference']}` (one axis "
+         "at a time, Table I's \"after\" runs).", "",
+         "## Table I after compensation, over the plants (%)", "",
+         "| measure | transfer | unperturbed | median | 5 % | 95 % | min | max | plants |",
+         "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for group, cells in doc["summary"].items():
+        for key, v in cells.items():
+            L.append(f"| {group} | {key} | {_f(v['nominal'])} | {_f(v['median'])} | {_f(v['p5'])} | "
+                     f"{_f(v['p95'])} | {_f(v['min'])} | {_f(v['max'])} | {v['n']} |")
+    L += ["", "h/H of each direct transfer and H_cpl/H of each coupling as `mbwpipe evaluate` computes them "
+          "(paper Sec. VI-C); 5 % and 95 % are percentiles over the plants (linear interpolation)."]
     return "\n".join(L) + "\n"

@@ -92,6 +92,19 @@ def test_blind_on_a_cluster_scores_as_local_processes(cluster, tmp_path):
 
 @pytest.mark.cluster
 @pytest.mark.xdist_group("cluster")
+def test_sweep_on_a_cluster_gives_the_local_figures(cluster, tmp_path):
+    from mbwpipe.formats.rig import load_rig
+    from mbwpipe.formats.sweep import write_sweep
+    from mbwpipe.sweep import sweep
+
+    params = load_rig("pt230_94_ideal").params
+    write_sweep(tmp_path / "cluster.json", sweep(params, plants=2, spread=0.1, seed=4, scheduler=cluster))
+    write_sweep(tmp_path / "local.json", sweep(params, plants=2, spread=0.1, seed=4, jobs=1))
+    assert (tmp_path / "cluster.json").read_bytes() == (tmp_path / "local.json").read_bytes()
+
+
+@pytest.mark.cluster
+@pytest.mark.xdist_group("cluster")
 def test_blind_command_line_with_an_unreachable_scheduler_writes_nothing(tmp_path, monkeypatch):
     pytest.importorskip("distributed")
     from typer.testing import CliRunner
