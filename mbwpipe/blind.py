@@ -10,8 +10,8 @@ so an open-set effect alone is exact with the verdict ``none`` or
 ``unexplained``.  The score (:func:`score`) counts, per library effect,
 precision and recall; exact-set accuracy over all trials, over the
 single-effect and over the compound ones; false alarms on scenarios with
-no effect at all; open-set effects named as known ones; and the held-out
-shrinkage per effect class on the axes that effect acts on.  Trials run in
+no effect at all; open-set effects named as known ones, each proportion with its 95 % Wilson score
+interval; and the held-out shrinkage per effect class on the axes that effect acts on.  Trials run in
 parallel processes on the available cores, or on a Dask cluster (:mod:`mbwpipe._backend`); either way
 the results are gathered in seed order, so the score does not depend on where they ran.
 """
@@ -91,8 +91,54 @@ def run_trial(seed: int, suite: str = "standard", campaign: str = "single") -> d
     }
 
 
+Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile: two-sided 95 % intervals
+
+
 def _ratio(num: int, den: int) -> float | None:
     return num / den if den else None
+
+
+def wilson_interval(k: int, n: int, *, z: float = Z95) -> list[float] | None:
+    """The Wilson score interval of a proportion k/n (95 % by default).
+
+    ``(p + z²/2n ± z sqrt(p(1-p)/n + z²/4n²)) / (1 + z²/n)`` with p = k/n (Wilson 1927): unlike
+    p ± z sqrt(p(1-p)/n), it stays within [0, 1] and does not shrink to a point at k = 0 or k = n.
+
+    Parameters
+    ----------
+    k : int
+        Successes, 0 <= k <= n.
+    n : int
+        Trials, >= 0.
+    z : float, optional
+        The normal quantile of the confidence level (:data:`Z95`: 95 %).
+
+    Returns
+    -------
+    list of float or None
+        ``[low, high]``, fractions in [0, 1] (exactly 0 at k = 0, exactly 1 at k = n); None for n = 0.
+
+    Raises
+    ------
+    InputError
+        ``n`` < 0 or ``k`` outside [0, n].
+    """
+    if n < 0 or not 0 <= k <= n:
+        raise InputError(f"a proportion needs 0 <= k <= n, got k = {k}, n = {n}")
+    if n == 0:
+        return None
+    p = k / n
+    z2 = z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z / (1 + z2 / n) * float(np.sqrt(p * (1 - p) / n + z2 / (4 * n * n)))
+    low = 0.0 if k == 0 else max(0.0, centre - half)
+    high = 1.0 if k == n else min(1.0, centre + half)
+    return [low, high]
+
+
+def _proportion(key: str, k: int, n: int) -> dict[str, Any]:
+    """``key``: k/n (None for n = 0) and ``key_ci95``: its Wilson interval."""
+    return {key: _ratio(k, n), f"{key}_ci95": wilson_interval(k, n)}
 
 
 def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -110,7 +156,9 @@ def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
         (over trials with one, and with two or more, library effects) with their counts; ``per_effect`` (per
         library effect: ``trials``, ``recall``, ``precision``); ``false_alarms_on_none`` (trials without any
         effect whose verdict is not ``none``) and ``n_none``; ``open_set_named_known`` (trials with an open-set
-        effect where a library effect not hidden is named) and ``n_open_set``; ``heldout_shrinkage`` (median,
+        effect where a library effect not hidden is named) and ``n_open_set``; beside each of these proportions
+        and each ``recall`` and ``precision``, ``<name>_ci95``: its 95 % Wilson interval
+        (:func:`wilson_interval`, None where nothing was counted); ``heldout_shrinkage`` (median,
         quartiles and values over hidden library effects, and the median per class) and
         ``heldout_excess_shrinkage`` (the same of the RMS beyond the noise floor); ``confusion`` (trials with
         at most one hidden effect: truth -> dominant verdict); ``smallest_detected`` per effect.
@@ -127,8 +175,8 @@ def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
         tp = sum(e in h and e in p for h, p in zip(lib, named))
         fn = sum(e in h and e not in p for h, p in zip(lib, named))
         fp = sum(e not in h and e in p for h, p in zip(lib, named))
-        per_effect[e] = {"trials": tp + fn, "recall": _ratio(tp, tp + fn), "precision": _ratio(tp, tp + fp),
-                         "false_named": fp}
+        per_effect[e] = {"trials": tp + fn, **_proportion("recall", tp, tp + fn),
+                         **_proportion("precision", tp, tp + fp), "false_named": fp}
     single = [tr for tr, h in zip(trials, lib) if len(h) == 1]
     compound = [tr for tr, h in zip(trials, lib) if len(h) >= 2]
     nones = [tr for tr, h in zip(trials, hidden) if not h]
@@ -150,15 +198,15 @@ def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
                     smallest[e["type"]] = {"key": key, "value": size, "variant": e["variant"], "seed": tr["seed"]}
     return {
         "trials": n,
-        "exact_set": _ratio(sum(tr["exact"] for tr in trials), n),
-        "single_effect_exact": _ratio(sum(tr["exact"] for tr in single), len(single)),
+        **_proportion("exact_set", sum(tr["exact"] for tr in trials), n),
+        **_proportion("single_effect_exact", sum(tr["exact"] for tr in single), len(single)),
         "n_single_effect": len(single),
-        "compound_exact": _ratio(sum(tr["exact"] for tr in compound), len(compound)),
+        **_proportion("compound_exact", sum(tr["exact"] for tr in compound), len(compound)),
         "n_compound": len(compound),
         "per_effect": per_effect,
-        "false_alarms_on_none": _ratio(sum(tr["verdict"]["effect"] != "none" for tr in nones), len(nones)),
+        **_proportion("false_alarms_on_none", sum(tr["verdict"]["effect"] != "none" for tr in nones), len(nones)),
         "n_none": len(nones),
-        "open_set_named_known": _ratio(sum(bool(p - h) for _, h, p in opens), len(opens)),
+        **_proportion("open_set_named_known", sum(bool(p - h) for _, h, p in opens), len(opens)),
         "n_open_set": len(opens),
         "heldout_shrinkage": shrink,
         "heldout_excess_shrinkage": excess,

@@ -218,13 +218,19 @@ def blind_markdown(b: BlindResult) -> str:
     result = blind_document(b)
     s = result["score"]
     pct = lambda v, n=None: "–" if v is None else f"{100 * v:.0f} %" + ("" if n is None else f" of {n}")
+
+    def est(cell: dict[str, Any], key: str, n: int | None = None) -> str:  # a proportion and its 95 % interval
+        ci = cell.get(f"{key}_ci95")
+        return pct(cell[key], n) + ("" if ci is None else f" [{100 * ci[0]:.0f}-{100 * ci[1]:.0f} %]")
+
     L = ["# mbwpipe blind check of the diagnosis", "",
          f"{s['trials']} scenarios (seeds {result['seeds'][0]}-{result['seeds'][1]}), campaign "
-         f"`{result['campaign']}`, suite `{result['suite']}`.", "",
-         f"- exact set of effects named: {pct(s['exact_set'], s['trials'])}; single effects "
-         f"{pct(s['single_effect_exact'], s['n_single_effect'])}, compound {pct(s['compound_exact'], s['n_compound'])}",
-         f"- false alarms on no effect: {pct(s['false_alarms_on_none'], s['n_none'])}",
-         f"- open-set effects given a known name: {pct(s['open_set_named_known'], s['n_open_set'])}"]
+         f"`{result['campaign']}`, suite `{result['suite']}`. In brackets: 95 % Wilson score intervals.", "",
+         f"- exact set of effects named: {est(s, 'exact_set', s['trials'])}; single effects "
+         f"{est(s, 'single_effect_exact', s['n_single_effect'])}, compound "
+         f"{est(s, 'compound_exact', s['n_compound'])}",
+         f"- false alarms on no effect: {est(s, 'false_alarms_on_none', s['n_none'])}",
+         f"- open-set effects given a known name: {est(s, 'open_set_named_known', s['n_open_set'])}"]
     hs = s["heldout_shrinkage"]
     hx = s.get("heldout_excess_shrinkage") or {"median": None, "median_per_effect": {}}
     if hs["median"] is not None:
@@ -238,7 +244,7 @@ def blind_markdown(b: BlindResult) -> str:
           "(median) | of the excess over the noise (median) |", "|---|---:|---:|---:|---:|---:|---:|"]
     for eff, v in s["per_effect"].items():
         med = hs["median_per_effect"].get(eff)
-        L.append(f"| {eff} | {v['trials']} | {pct(v['recall'])} | {pct(v['precision'])} | {v['false_named']} | "
+        L.append(f"| {eff} | {v['trials']} | {est(v, 'recall')} | {est(v, 'precision')} | {v['false_named']} | "
                  f"{pct(med)} | {pct(hx['median_per_effect'].get(eff))} |")
     L += ["", "## Confusion matrix of the trials with at most one hidden effect (rows: truth, columns: dominant "
           "verdict)", ""]

@@ -25,7 +25,7 @@ GOLDEN = Path(__file__).parent / "data" / "golden"
 JSON_FORMATS = [
     (fmetrics, fmetrics.read_metrics, fmetrics.metrics_document, "metrics_v1.json", "inputs"),
     (fgap, fgap.read_gap, fgap.gap_document, "gap_v2.json", "heldout"),
-    (fblind, fblind.read_blind, fblind.blind_document, "blind_v2.json", "score"),
+    (fblind, fblind.read_blind, fblind.blind_document, "blind_v3.json", "score"),
     (ftruth, ftruth.read_truth, ftruth.truth_document, "truth_v2.json", "seed"),
 ]
 
@@ -118,6 +118,13 @@ def test_blind_v1_reads_rescored():
     assert tr["exact"] is True and tr["truth"]["effects"][0]["type"] == "creep"
     assert tr["heldout_shrinkage"] == {"creep": 0.8}
     assert b.score["exact_set"] == 1.0 and b.score["per_effect"]["creep"]["recall"] == 1.0
+
+
+def test_blind_v2_reads_rescored_with_wilson_intervals():
+    b = fblind.read_blind(GOLDEN / "blind_v2.json")
+    assert b.score["exact_set"] == 1.0 and b.score["exact_set_ci95"][1] == 1.0  # 1 of 1
+    assert b.score["per_effect"]["creep"]["recall_ci95"] == pytest.approx([0.2065, 1.0], abs=1e-4)
+    assert b.score["compound_exact_ci95"] is None and fblind.blind_document(b)["version"] == 3
 
 
 def test_gap_without_a_verdict_is_refused(tmp_path):

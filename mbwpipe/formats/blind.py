@@ -1,13 +1,17 @@
 """The blind-check file (``mbwpipe.blind``, JSON): scores and trials, its writer and its reader.
 
-Format ``mbwpipe.blind`` version 2 (written by :func:`mbwpipe.blind.blind`)::
+Format ``mbwpipe.blind`` version 3 (written by :func:`mbwpipe.blind.blind`)::
 
     {
-      "format": "mbwpipe.blind", "version": 2, "mbwpipe_version": "...",
+      "format": "mbwpipe.blind", "version": 3, "mbwpipe_version": "...",
       "suite": "standard", "campaign": "compound", "seeds": [FIRST, LAST],
-      "score": {"trials", "exact_set", "single_effect_exact", "compound_exact", "per_effect",
-                "false_alarms_on_none", "open_set_named_known", "heldout_shrinkage",
-                "heldout_excess_shrinkage", "confusion", "smallest_detected", ...},
+      "score": {"trials", "exact_set", "exact_set_ci95", "single_effect_exact", "single_effect_exact_ci95",
+                "compound_exact", "compound_exact_ci95",
+                "per_effect": {EFFECT: {"trials", "recall", "recall_ci95", "precision", "precision_ci95",
+                                        "false_named"}},
+                "false_alarms_on_none", "false_alarms_on_none_ci95", "open_set_named_known",
+                "open_set_named_known_ci95", "heldout_shrinkage", "heldout_excess_shrinkage", "confusion",
+                "smallest_detected", ...},
       "trials": [{"seed", "truth": {"effects": [{"type", "variant", "axes", "magnitude"}]},
                   "verdict": {"effect", "effects", "axes"}, "exact", "heldout_shrinkage": {TYPE: value},
                   "heldout_excess_shrinkage": {TYPE: value}}]
@@ -16,11 +20,14 @@ Format ``mbwpipe.blind`` version 2 (written by :func:`mbwpipe.blind.blind`)::
 ``heldout_excess_shrinkage`` (the shrinkage of the RMS beyond the noise floor) is written since session 10;
 files without it read as before, their score without that summary.
 
-Fractions are in [0, 1] (None where nothing was counted).  The file holds
+Fractions are in [0, 1] (None where nothing was counted); each ``*_ci95`` is the fraction's 95 %
+Wilson score interval ``[low, high]`` (:func:`mbwpipe.blind.wilson_interval`; None where nothing was
+counted).  Version 2 (the same without the intervals) is read as version 3, re-scored from its trials
+by :func:`mbwpipe.blind.score`.  The file holds
 no wall-clock time: the same trials give the same bytes.  Version 1 (one
 effect per trial: ``truth`` with ``effect``, ``axes``, ``magnitude``;
 ``right``; ``heldout_shrinkage_truth_axes``) is read as version 2, its
-trials converted and re-scored by :func:`mbwpipe.blind.score`.  Readers
+trials converted and re-scored by :func:`mbwpipe.blind.score` (and so to version 3).  Readers
 accept versions up to ``FORMAT_VERSION`` and reject newer ones.
 """
 
@@ -33,7 +40,7 @@ from .._version import __version__
 from ._document import JsonFormat
 
 FORMAT_NAME = "mbwpipe.blind"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -92,7 +99,14 @@ def _from_v1(body: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-BLIND = JsonFormat(BlindResult, FORMAT_NAME, FORMAT_VERSION, "blind-check", upgrades={1: _from_v1})
+def _from_v2(body: dict[str, Any]) -> dict[str, Any]:
+    """A version 2 blind check as version 3: its trials re-scored (the score gains its Wilson intervals)."""
+    from ..blind import score
+
+    return body | {"score": score(body.get("trials", []))}
+
+
+BLIND = JsonFormat(BlindResult, FORMAT_NAME, FORMAT_VERSION, "blind-check", upgrades={1: _from_v1, 2: _from_v2})
 blind_document = BLIND.document
 write_blind = BLIND.write
 read_blind = BLIND.read
