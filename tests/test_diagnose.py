@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from mbwpipe import BoucWenParams, simulate
 from mbwpipe.augmented import simulate_augmented
-from mbwpipe.blind import run_trial, score
+from mbwpipe.blind import run_trial, score, wilson_interval
 from mbwpipe.characterize import characterize
 from mbwpipe.cli import app
 from mbwpipe.diagnose import VERDICTS, diagnose
@@ -243,7 +243,8 @@ def test_score_by_hand():
     assert s["false_alarms_on_none"] == 0.5 and s["n_none"] == 2
     assert s["open_set_named_known"] == 0.5 and s["n_open_set"] == 2  # seed 5 names dynamics beside the sensor
     pe = s["per_effect"]
-    assert pe["creep"] == {"trials": 2, "recall": 1.0, "precision": 2 / 3, "false_named": 1}
+    assert pe["creep"] == {"trials": 2, "recall": 1.0, "recall_ci95": wilson_interval(2, 2), "precision": 2 / 3,
+                           "precision_ci95": wilson_interval(2, 3), "false_named": 1}
     assert pe["drift"]["recall"] == 0.0 and pe["drift"]["precision"] is None
     assert pe["dynamics"]["trials"] == 0 and pe["dynamics"]["false_named"] == 1
     hs = s["heldout_shrinkage"]
