@@ -13,7 +13,9 @@ import sys
 import time
 from collections.abc import Callable
 from types import TracebackType
-from typing import Any, Protocol, TextIO
+from typing import Any, Protocol, TextIO, TypeVar
+
+R = TypeVar("R")
 
 
 class Progress(Protocol):
@@ -49,6 +51,35 @@ def counted(progress: Progress | None, total: int, *, start: int = 0) -> Callabl
         announced[0] += 1
 
     return say
+
+
+def finished(progress: Progress | None, total: int, describe: Callable[[int, R], str]
+             ) -> Callable[[int, R], None] | None:
+    """A callback for tasks that finish in any order: each call reports one more of ``total`` done.
+
+    Parameters
+    ----------
+    progress : Progress, optional
+        Where to report (None: nowhere, and no callback).
+    total : int
+        The number of tasks.
+    describe : callable
+        ``describe(index, result)``: the line for a finished task.
+
+    Returns
+    -------
+    callable or None
+        ``on_done(index, result)``, as :func:`mbwpipe._backend.map_in_order` calls it.
+    """
+    if progress is None:
+        return None
+    count = [0]
+
+    def on_done(index: int, result: R) -> None:
+        count[0] += 1
+        progress(describe(index, result), done=count[0], total=total)
+
+    return on_done
 
 
 class Reporter:

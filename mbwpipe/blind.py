@@ -10,21 +10,20 @@ so an open-set effect alone is exact with the verdict ``none`` or
 ``unexplained``.  The score (:func:`score`) counts, per library effect,
 precision and recall; exact-set accuracy over all trials, over the
 single-effect and over the compound ones; false alarms on scenarios with
-no effect at all; open-set effects named as known ones; and the held-out
-shrinkage per effect class on the axes that effect acts on.  Trials run in
-parallel processes on the available cores.
+no effect at all; open-set effects named as known ones, each proportion with its 95 % Wilson score
+interval; and the held-out shrinkage per effect class on the axes that effect acts on.  Trials run in
+parallel processes on the available cores, or on a Dask cluster (:mod:`mbwpipe._backend`); either way
+the results are gathered in seed order, so the score does not depend on where they ran.
 """
 
 from __future__ import annotations
 
-import os
-from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from . import _threads
+from ._progress import Progress, finished
 from .errors import InputError
 from .formats.blind import BlindResult
 
@@ -93,8 +92,54 @@ def run_trial(seed: int, suite: str = "standard", campaign: str = "single") -> d
     }
 
 
+Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile: two-sided 95 % intervals
+
+
 def _ratio(num: int, den: int) -> float | None:
     return num / den if den else None
+
+
+def wilson_interval(k: int, n: int, *, z: float = Z95) -> list[float] | None:
+    """The Wilson score interval of a proportion k/n (95 % by default).
+
+    ``(p + z²/2n ± z sqrt(p(1-p)/n + z²/4n²)) / (1 + z²/n)`` with p = k/n (Wilson 1927): unlike
+    p ± z sqrt(p(1-p)/n), it stays within [0, 1] and does not shrink to a point at k = 0 or k = n.
+
+    Parameters
+    ----------
+    k : int
+        Successes, 0 <= k <= n.
+    n : int
+        Trials, >= 0.
+    z : float, optional
+        The normal quantile of the confidence level (:data:`Z95`: 95 %).
+
+    Returns
+    -------
+    list of float or None
+        ``[low, high]``, fractions in [0, 1] (exactly 0 at k = 0, exactly 1 at k = n); None for n = 0.
+
+    Raises
+    ------
+    InputError
+        ``n`` < 0 or ``k`` outside [0, n].
+    """
+    if n < 0 or not 0 <= k <= n:
+        raise InputError(f"a proportion needs 0 <= k <= n, got k = {k}, n = {n}")
+    if n == 0:
+        return None
+    p = k / n
+    z2 = z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z / (1 + z2 / n) * float(np.sqrt(p * (1 - p) / n + z2 / (4 * n * n)))
+    low = 0.0 if k == 0 else max(0.0, centre - half)
+    high = 1.0 if k == n else min(1.0, centre + half)
+    return [low, high]
+
+
+def _proportion(key: str, k: int, n: int) -> dict[str, Any]:
+    """``key``: k/n (None for n = 0) and ``key_ci95``: its Wilson interval."""
+    return {key: _ratio(k, n), f"{key}_ci95": wilson_interval(k, n)}
 
 
 def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -112,7 +157,9 @@ def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
         (over trials with one, and with two or more, library effects) with their counts; ``per_effect`` (per
         library effect: ``trials``, ``recall``, ``precision``); ``false_alarms_on_none`` (trials without any
         effect whose verdict is not ``none``) and ``n_none``; ``open_set_named_known`` (trials with an open-set
-        effect where a library effect not hidden is named) and ``n_open_set``; ``heldout_shrinkage`` (median,
+        effect where a library effect not hidden is named) and ``n_open_set``; beside each of these proportions
+        and each ``recall`` and ``precision``, ``<name>_ci95``: its 95 % Wilson interval
+        (:func:`wilson_interval`, None where nothing was counted); ``heldout_shrinkage`` (median,
         quartiles and values over hidden library effects, and the median per class) and
         ``heldout_excess_shrinkage`` (the same of the RMS beyond the noise floor); ``confusion`` (trials with
         at most one hidden effect: truth -> dominant verdict); ``smallest_detected`` per effect.
@@ -129,8 +176,8 @@ def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
         tp = sum(e in h and e in p for h, p in zip(lib, named))
         fn = sum(e in h and e not in p for h, p in zip(lib, named))
         fp = sum(e not in h and e in p for h, p in zip(lib, named))
-        per_effect[e] = {"trials": tp + fn, "recall": _ratio(tp, tp + fn), "precision": _ratio(tp, tp + fp),
-                         "false_named": fp}
+        per_effect[e] = {"trials": tp + fn, **_proportion("recall", tp, tp + fn),
+                         **_proportion("precision", tp, tp + fp), "false_named": fp}
     single = [tr for tr, h in zip(trials, lib) if len(h) == 1]
     compound = [tr for tr, h in zip(trials, lib) if len(h) >= 2]
     nones = [tr for tr, h in zip(trials, hidden) if not h]
@@ -152,15 +199,15 @@ def score(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
                     smallest[e["type"]] = {"key": key, "value": size, "variant": e["variant"], "seed": tr["seed"]}
     return {
         "trials": n,
-        "exact_set": _ratio(sum(tr["exact"] for tr in trials), n),
-        "single_effect_exact": _ratio(sum(tr["exact"] for tr in single), len(single)),
+        **_proportion("exact_set", sum(tr["exact"] for tr in trials), n),
+        **_proportion("single_effect_exact", sum(tr["exact"] for tr in single), len(single)),
         "n_single_effect": len(single),
-        "compound_exact": _ratio(sum(tr["exact"] for tr in compound), len(compound)),
+        **_proportion("compound_exact", sum(tr["exact"] for tr in compound), len(compound)),
         "n_compound": len(compound),
         "per_effect": per_effect,
-        "false_alarms_on_none": _ratio(sum(tr["verdict"]["effect"] != "none" for tr in nones), len(nones)),
+        **_proportion("false_alarms_on_none", sum(tr["verdict"]["effect"] != "none" for tr in nones), len(nones)),
         "n_none": len(nones),
-        "open_set_named_known": _ratio(sum(bool(p - h) for _, h, p in opens), len(opens)),
+        **_proportion("open_set_named_known", sum(bool(p - h) for _, h, p in opens), len(opens)),
         "n_open_set": len(opens),
         "heldout_shrinkage": shrink,
         "heldout_excess_shrinkage": excess,
@@ -195,8 +242,8 @@ def _line(res: dict[str, Any]) -> str:
 
 
 def blind(trials: int, *, start: int = 0, jobs: int = 0, suite: str = "standard", campaign: str = "compound",
-          progress: Callable[[str], None] | None = None) -> BlindResult:
-    """Run ``trials`` blind trials with seeds start, start+1, ... on ``jobs`` processes (0: all cores).
+          scheduler: str | None = None, progress: Progress | None = None) -> BlindResult:
+    """Run ``trials`` blind trials with seeds start, start+1, ... on ``jobs`` processes (0: all cores) or a cluster.
 
     Parameters
     ----------
@@ -205,13 +252,17 @@ def blind(trials: int, *, start: int = 0, jobs: int = 0, suite: str = "standard"
     start : int, optional
         First seed, >= 0.
     jobs : int, optional
-        Worker processes; 0 uses every core.
+        Worker processes; 0 uses every core (ignored with ``scheduler``).
     suite : str, optional
         The protocol suite of every scenario.
     campaign : str, optional
         ``compound`` (0-3 effects in drawn forms, the default) or ``single`` (:mod:`mbwpipe.scenario`).
-    progress : callable, optional
-        Called with one line per finished trial (hidden effects -> named effects).
+    scheduler : str, optional
+        Address of a Dask scheduler (``tcp://HOST:8786``): the trials run on its workers
+        (:func:`mbwpipe._backend.map_in_order`); None: local processes.  The score is the same either way.
+    progress : Progress, optional
+        Called with one line per finished trial (hidden effects -> named effects) and the trials done of all
+        (:class:`mbwpipe._progress.Progress`).
 
     Returns
     -------
@@ -221,32 +272,23 @@ def blind(trials: int, *, start: int = 0, jobs: int = 0, suite: str = "standard"
     Raises
     ------
     InputError
-        ``trials`` < 1, ``jobs`` < 0 or ``start`` < 0, or an unknown suite or campaign.
+        ``trials`` < 1, ``jobs`` < 0 or ``start`` < 0, an unknown suite or campaign, or a scheduler that
+        cannot be reached (or ``distributed`` not installed).
     IdentificationError
         A scenario whose classical model cannot be identified.
     """
+    from ._backend import map_in_order
+    from .protocols import SUITES
     from .scenario import CAMPAIGNS
 
     if trials < 1 or jobs < 0 or start < 0:
         raise InputError(f"blind needs trials >= 1, jobs >= 0 and start >= 0, got {trials}, {jobs}, {start}")
     if campaign not in CAMPAIGNS:
         raise InputError(f"campaign must be one of {', '.join(CAMPAIGNS)}, got {campaign!r}")
+    if suite not in SUITES:
+        raise InputError(f"unknown suite {suite!r} (known: {', '.join(sorted(SUITES))})")
     seeds = list(range(start, start + trials))
-    workers = jobs or os.cpu_count() or 1
-    results: list[dict[str, Any]] = []
-    if workers == 1 or trials == 1:
-        for s in seeds:
-            results.append(run_trial(s, suite, campaign))
-            if progress:
-                progress(_line(results[-1]))
-    else:
-        import multiprocessing as mp
-
-        with _threads.shared_by(min(workers, trials)), ProcessPoolExecutor(max_workers=workers,
-                                                                           mp_context=mp.get_context("spawn")) as pool:
-            for res in pool.map(run_trial, seeds, [suite] * len(seeds), [campaign] * len(seeds)):
-                results.append(res)
-                if progress:
-                    progress(_line(res))
+    results = map_in_order(run_trial, [(s, suite, campaign) for s in seeds], jobs=jobs, scheduler=scheduler,
+                           progress=finished(progress, trials, lambda _i, res: _line(res)))
     return BlindResult(suite=suite, campaign=campaign, seeds=(start, start + trials - 1), score=score(results),
                        trials=tuple(results))

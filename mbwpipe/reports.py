@@ -1,4 +1,4 @@
-"""Reports for people: the Markdown account of each result file (metrics, diagnosis, blind check).
+"""Reports for people: the Markdown account of each result file (metrics, diagnosis, blind check, sweep).
 
 Each ``*_markdown`` function takes the result as its file format's dataclass
 and returns Markdown text; the figures are those of the file, formatted,
@@ -20,6 +20,7 @@ from .evaluate import PAPER_SOURCE
 from .formats.blind import BlindResult, blind_document
 from .formats.gap import Gap, gap_document
 from .formats.metrics import Metrics, metrics_document
+from .formats.sweep import SweepResult, sweep_document
 from .formats.recording import Recording
 
 #: A report's files: its Markdown first, then its figures, each (path, bytes).
@@ -307,13 +308,19 @@ def blind_markdown(b: BlindResult, *, figures: Mapping[str, str] | None = None) 
     result = blind_document(b)
     s = result["score"]
     pct = lambda v, n=None: "–" if v is None else f"{100 * v:.0f} %" + ("" if n is None else f" of {n}")
+
+    def est(cell: dict[str, Any], key: str, n: int | None = None) -> str:  # a proportion and its 95 % interval
+        ci = cell.get(f"{key}_ci95")
+        return pct(cell[key], n) + ("" if ci is None else f" [{100 * ci[0]:.0f}-{100 * ci[1]:.0f} %]")
+
     L = ["# mbwpipe blind check of the diagnosis", "",
          f"{s['trials']} scenarios (seeds {result['seeds'][0]}-{result['seeds'][1]}), campaign "
-         f"`{result['campaign']}`, suite `{result['suite']}`.", "",
-         f"- exact set of effects named: {pct(s['exact_set'], s['trials'])}; single effects "
-         f"{pct(s['single_effect_exact'], s['n_single_effect'])}, compound {pct(s['compound_exact'], s['n_compound'])}",
-         f"- false alarms on no effect: {pct(s['false_alarms_on_none'], s['n_none'])}",
-         f"- open-set effects given a known name: {pct(s['open_set_named_known'], s['n_open_set'])}"]
+         f"`{result['campaign']}`, suite `{result['suite']}`. In brackets: 95 % Wilson score intervals.", "",
+         f"- exact set of effects named: {est(s, 'exact_set', s['trials'])}; single effects "
+         f"{est(s, 'single_effect_exact', s['n_single_effect'])}, compound "
+         f"{est(s, 'compound_exact', s['n_compound'])}",
+         f"- false alarms on no effect: {est(s, 'false_alarms_on_none', s['n_none'])}",
+         f"- open-set effects given a known name: {est(s, 'open_set_named_known', s['n_open_set'])}"]
     hs = s["heldout_shrinkage"]
     hx = s.get("heldout_excess_shrinkage") or {"median": None, "median_per_effect": {}}
     if hs["median"] is not None:
@@ -327,7 +334,7 @@ def blind_markdown(b: BlindResult, *, figures: Mapping[str, str] | None = None) 
           "(median) | of the excess over the noise (median) |", "|---|---:|---:|---:|---:|---:|---:|"]
     for eff, v in s["per_effect"].items():
         med = hs["median_per_effect"].get(eff)
-        L.append(f"| {eff} | {v['trials']} | {pct(v['recall'])} | {pct(v['precision'])} | {v['false_named']} | "
+        L.append(f"| {eff} | {v['trials']} | {est(v, 'recall')} | {est(v, 'precision')} | {v['false_named']} | "
                  f"{pct(med)} | {pct(hx['median_per_effect'].get(eff))} |")
     links = figures or {}
     if "shrinkage" in links:
@@ -420,3 +427,37 @@ def blind_report(b: BlindResult, report: str | Path) -> ReportFiles:
     links, files = _figure_files(report, [("shrinkage", lambda: figures.shrinkage_svg(b)),
                                           ("confusion", lambda: figures.confusion_svg(b))])
     return [(Path(report), blind_markdown(b, figures=links).encode())] + files
+
+
+def sweep_markdown(s: SweepResult) -> str:
+    """A compensator's sweep over perturbed plants for a person: per ratio its median and 5-95 % range.
+
+    Parameters
+    ----------
+    s : SweepResult
+        The result of :func:`mbwpipe.sweep.sweep`.
+
+    Returns
+    -------
+    str
+        Markdown text.
+    """
+    doc = sweep_document(s)
+    prov = doc["provenance"]
+    src = prov.get("params", "the parameters")
+    L = ["# mbwpipe sweep: one parameter file's compensator on perturbed plants", "",
+         f"The `{doc['compensator']}` compensator of {src}, built from its unperturbed parameters, on "
+         f"{doc['plants']} plants whose D, A, B and Gamma entries are each multiplied by 1 + "
+         f"{doc['spread']:g} u, u {doc['distribution']} on [-1, 1] (±{100 * doc['spread']:g} %, seed "
+         f"{doc['seed']}); plant surroundings: rig `{doc['rig']}`; references `{doc['reference']}` (one axis "
+         "at a time, Table I's \"after\" runs).", "",
+         "## Table I after compensation, over the plants (%)", "",
+         "| measure | transfer | unperturbed | median | 5 % | 95 % | min | max | plants |",
+         "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for group, cells in doc["summary"].items():
+        for key, v in cells.items():
+            L.append(f"| {group} | {key} | {_f(v['nominal'])} | {_f(v['median'])} | {_f(v['p5'])} | "
+                     f"{_f(v['p95'])} | {_f(v['min'])} | {_f(v['max'])} | {v['n']} |")
+    L += ["", "h/H of each direct transfer and H_cpl/H of each coupling as `mbwpipe evaluate` computes them "
+          "(paper Sec. VI-C); 5 % and 95 % are percentiles over the plants (linear interpolation)."]
+    return "\n".join(L) + "\n"
