@@ -84,7 +84,13 @@ def test_help_loads_no_numerics():
     run = ("import sys\nfrom mbwpipe.cli import app\nsys.argv = ['mbwpipe'{}]\n"
            "try:\n    app()\nexcept SystemExit as e:\n    assert e.code == 0, e.code")
     assert _loaded_after(run.format(", '--help'")) == set()
-    for command in ("characterize", "identify", "compensate", "evaluate", "diagnose", "blind", "ingest", "view"):
+    import typer
+
+    from mbwpipe.cli import app
+
+    commands = sorted(typer.main.get_command(app).commands)  # type: ignore[attr-defined]
+    assert {"characterize", "identify", "compensate", "evaluate", "diagnose", "blind", "sweep", "view"} <= set(commands)
+    for command in commands:
         assert _loaded_after(run.format(f", '{command}', '--help'")) == set(), command
 
 
