@@ -477,7 +477,7 @@ def evaluate(
 ) -> None:
     """Hysteresis and coupling ratios (Table I) and tracking errors of recordings and run logs."""
     from ._io import to_json, write_all_atomic
-    from .evaluate import evaluate_files
+    from .evaluate import evaluate_read
     from .formats.metrics import metrics_document
     from .formats.recording import read_recording
     from .reports import metrics_report
@@ -486,10 +486,10 @@ def evaluate(
         _distinct_output(output, r)
         if report is not None:
             _distinct_output(report, r)
-    m = evaluate_files(recordings)
+    recs = [read_recording(r) for r in recordings]
+    m = evaluate_read(recordings, recs)
     text = to_json(metrics_document(m)).encode()
-    write_all_atomic([(output, text)] + (metrics_report(m, report, recordings=[read_recording(r) for r in recordings])
-                                         if report is not None else []))
+    write_all_atomic([(output, text)] + (metrics_report(m, report, recordings=recs) if report is not None else []))
     parts = []
     if m.before is not None:
         parts.append("before: " + ", ".join(f"h/H {k} {v['ratio_pct']:.1f} %" for k, v in

@@ -266,11 +266,28 @@ def evaluate_files(paths: Sequence[str | os.PathLike[str]]) -> Metrics:
     Metrics
         As :func:`evaluate`, with ``recordings`` filled in.
     """
+    return evaluate_read(paths, [read_recording(p) for p in paths])
+
+
+def evaluate_read(paths: Sequence[str | os.PathLike[str]], recordings: Sequence[Recording]) -> Metrics:
+    """:func:`evaluate_files` on recordings already read from ``paths`` (the report's figures draw them too).
+
+    Parameters
+    ----------
+    paths : sequence of path-like
+        The files, named in the metrics with their SHA-256.
+    recordings : sequence of Recording
+        What each file holds, in the same order.
+
+    Returns
+    -------
+    Metrics
+        As :func:`evaluate`, with ``recordings`` filled in.
+    """
     files = [Path(p) for p in paths]
-    recs = [(p.name, read_recording(p)) for p in files]
-    m = evaluate(recs)
+    m = evaluate([(p.name, rec) for p, rec in zip(files, recordings)])
     return dataclasses.replace(m, recordings=tuple({"name": p.name, "sha256": sha256_file(p), "source": rec.source}
-                                                   for p, (_, rec) in zip(files, recs)))
+                                                   for p, rec in zip(files, recordings)))
 
 
 def _table1(before: dict[str, Any], after_tables: dict[str, Any]) -> list[dict[str, Any]]:
