@@ -110,9 +110,10 @@ def test_single_measured_sine(tmp_path):
     rec = ingest([tmp_path / "sine.csv"])
     steps = []
     d = diagnose(rec, identify(rec).params, progress=lambda m, done=None, total=None: steps.append((done, total)))
-    # the classical model before the count is known, then each step with those done before it: where, which,
-    # the linear gap, the refit, the held-out refits, and one as each of the two held-out parts is done
-    assert steps == [(None, None)] + [(i, 7) for i in range(1, 8)]
+    # the classical model before the count is known, then each step with those done before it: where, which
+    # and each of its 8 candidate forms, the linear gap, the refit, the held-out refits, and one as each of the
+    # two held-out parts is done
+    assert steps == [(None, None)] + [(i, 15) for i in range(1, 16)]
     h = d.gap.heldout
     assert "last 30 %" in h["split"] and len(h["records"]) == 2
     assert d.gap.verdict["effect"] == "none"  # model = data up to noise

@@ -57,7 +57,7 @@ from ..formats.gap import Gap
 from ..formats.params import ParamsFile
 from ..formats.recording import Recording
 from ..model import BoucWenParams
-from .candidates import CANDIDATES, build
+from .candidates import CANDIDATES, N_COLUMN_FORMS, build
 from .heldout import SPLIT_FRACTION, augmented, heldout, structure
 from .records import linear_core, noise_floor, records
 from .refit import Layout, Problem, better_start, budgets, modes_placed, refit_model, without_effects
@@ -103,8 +103,8 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Progress | None
     params : BoucWenParams
         The identified classical model, with the recording's inputs and outputs.
     progress : Progress, optional
-        Called with a line of text at each step, and the steps done of all (the last step counts one per
-        held-out record; :class:`mbwpipe._progress.Progress`).
+        Called with a line of text at each step, and the steps done of all (the candidates' step counts one
+        per candidate form, the last one per held-out record; :class:`mbwpipe._progress.Progress`).
 
     Returns
     -------
@@ -135,8 +135,9 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Progress | None
                       "through the earlier part so that the hysteresis state carries over")
     else:
         units = [(q, r.keep) for q, r in enumerate(recs)]
-    # the steps: the classical model (done), where, which, the linear gap, the refit, then one per held-out unit
-    say = counted(progress, 5 + len(units), start=1)
+    # the steps: the classical model (done), where, which (then one per candidate form), the linear gap, the
+    # refit, the held-out refits (then one per held-out unit)
+    say = counted(progress, 5 + N_COLUMN_FORMS + len(units), start=1)
     say("where: residual by segment, rate and band")
     where = localise(recs, rec, sigma)
     excitation = {
@@ -147,7 +148,7 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Progress | None
         "drift": sum(r.t[-1] - r.t[0] for r in recs) >= DRIFT_MIN_S,
     }
     say("which: candidate effects, leave-one-record-out")
-    design = build(recs, units, params, sigma)
+    design = build(recs, units, params, sigma, on_form=say)
     choice = select(design, units, excitation)
     say("how far: held-out gap before and after")
     verdict = dict(choice["verdict"])

@@ -35,7 +35,7 @@ linearisation is around the classical model.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -341,8 +341,13 @@ def _dynamics_columns(r: Record, s: slice, modes: Sequence[tuple[Mode, Mode]], t
     return out
 
 
-def regressors(records: Sequence[Record], params: BoucWenParams, modes: Sequence[tuple[Mode, Mode]]
-               ) -> dict[str, list[FloatArray]]:
+#: The families whose forms have columns of their own (drift's are the nuisance), in the design's order.
+COLUMN_FAMILIES = ("creep", "asymmetry", "dynamics")
+N_COLUMN_FORMS = sum(len(FORMS[f]) for f in COLUMN_FAMILIES)
+
+
+def regressors(records: Sequence[Record], params: BoucWenParams, modes: Sequence[tuple[Mode, Mode]], *,
+               on_form: Callable[[str], None] | None = None) -> dict[str, list[FloatArray]]:
     """Per form with columns (:func:`form_key`), per record, its regressors on the thinned samples, (N, n, L) µm.
 
     Parameters
@@ -353,6 +358,8 @@ def regressors(records: Sequence[Record], params: BoucWenParams, modes: Sequence
         The classical model.
     modes : sequence of ((f0, damping), (f0, damping))
         Per output, the profiled modes of the dynamics family.
+    on_form : callable, optional
+        Called with a line of text before each form's columns are computed (:data:`N_COLUMN_FORMS` calls).
 
     Returns
     -------
@@ -360,22 +367,26 @@ def regressors(records: Sequence[Record], params: BoucWenParams, modes: Sequence
     """
     out: dict[str, list[FloatArray]] = {}
     taus = creep_bank(records)
-    for r in records:
-        s = thin_slice(r)
-        t, U, Ym = r.t[s], np.ascontiguousarray(r.U[s]), np.ascontiguousarray(r.Ymodel[s])
-        for driver in FORMS["creep"]:
-            out.setdefault(form_key("creep", driver), []).append(_creep_columns(params, t, U, Ym, driver, taus))
-        for form in FORMS["asymmetry"]:
-            driver, shape = form.split(", ")
-            out.setdefault(form_key("asymmetry", form), []).append(
-                _asym_columns(params, U, Ym, driver, 2 if shape == "quadratic" else 3))
-        for form in FORMS["dynamics"]:
-            out.setdefault(form_key("dynamics", form), []).append(
-                _dynamics_columns(r, s, modes, form != "one mode"))
+    thin = [thin_slice(r) for r in records]
+    data = [(r.t[s], np.ascontiguousarray(r.U[s]), np.ascontiguousarray(r.Ymodel[s])) for r, s in zip(records, thin)]
+    for family in COLUMN_FAMILIES:
+        for form in FORMS[family]:
+            if on_form is not None:
+                on_form(f"which: the candidate {family} ({form}) on every record")
+            cols = out.setdefault(form_key(family, form), [])
+            for r, s, (t, U, Ym) in zip(records, thin, data):
+                if family == "creep":
+                    cols.append(_creep_columns(params, t, U, Ym, form, taus))
+                elif family == "asymmetry":
+                    driver, shape = form.split(", ")
+                    cols.append(_asym_columns(params, U, Ym, driver, 2 if shape == "quadratic" else 3))
+                else:
+                    cols.append(_dynamics_columns(r, s, modes, form != "one mode"))
     return out
 
 
-def build(records: Sequence[Record], units: Sequence[Unit], params: BoucWenParams, sigma: FloatArray) -> Design:
+def build(records: Sequence[Record], units: Sequence[Unit], params: BoucWenParams, sigma: FloatArray, *,
+          on_form: Callable[[str], None] | None = None) -> Design:
     """The design of the variable-addition test on the thinned samples of every record.
 
     Parameters
@@ -388,6 +399,8 @@ def build(records: Sequence[Record], units: Sequence[Unit], params: BoucWenParam
         The classical model.
     sigma : ndarray, shape (n,)
         Noise floor per output, µm (the columns are scaled by it).
+    on_form : callable, optional
+        Called before each candidate form's columns (:func:`regressors`).
 
     Returns
     -------
@@ -400,7 +413,7 @@ def build(records: Sequence[Record], units: Sequence[Unit], params: BoucWenParam
     fast = [(r, s) for r, s in zip(records, thin) if r.fast]
     fallback = ((MODE_LOW_HZ, DAMPING_GRID[0]), (MODE_LOW_HZ, DAMPING_GRID[0]))
     modes = tuple(_profile_modes(fast, i) if fast else fallback for i in range(n))
-    extra = regressors(records, params, modes)
+    extra = regressors(records, params, modes, on_form=on_form)
     ncol = p
     blocks: dict[str, list[int]] = {}
     widths: dict[str, int] = {}
