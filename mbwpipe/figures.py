@@ -252,8 +252,10 @@ def loops_svg(m: Metrics, recordings: Sequence[Recording]) -> bytes | None:
         subs = fig.subfigures(1, len(states), squeeze=False, width_ratios=widths, wspace=0.0)[0]
         for sub, before, cols in zip(subs, states, widths):
             _loop_grid(sub, (2.4 * cols, height), m, recordings, before=before)
-            sub.suptitle("before compensation: each output against each input (µm against V)" if before else
-                         "after compensation: each output against each reference (µm against µm)", fontsize=9)
+            what = ("before compensation", "each output against each input", "µm against V") if before else (
+                "after compensation", "each output against each reference", "µm against µm")
+            # a one- or two-column grid (a single actuator) is too narrow for the whole sentence
+            sub.suptitle(f"{what[0]}: {what[1]} ({what[2]})" if cols >= 3 else f"{what[0]} ({what[2]})", fontsize=9)
         return _svg(fig)
 
 
@@ -423,10 +425,12 @@ def residual_svg(g: Gap) -> bytes | None:
     finite = over[np.isfinite(over) & (over > 0)]
     lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (1.0, 10.0)
     with _style():
-        size = (2.2 + 0.85 * len(classes), 1.6 + 0.3 * len(keys))
+        # at least 1.6 in of map (the axis and colour-bar labels), and room for the longest row label
+        left = max(0.85, 0.35 + 0.06 * max(len(k) for k in keys))
+        size = (1.35 + left + 0.85 * len(classes), 1.4 + max(0.2 + 0.3 * len(keys), 1.6))
         fig = _new_figure(*size)
         main = 0.85 * len(classes)
-        gs = _grid(fig, size, 1, 2, _Margins(left=0.85, right=0.75, bottom=1.05, top=0.35, wgap=0.15),
+        gs = _grid(fig, size, 1, 2, _Margins(left=left, right=0.75, bottom=1.05, top=0.35, wgap=0.15),
                    width_ratios=[main, 0.12])
         ax = fig.add_subplot(gs[0, 0])
         im = ax.imshow(np.where(over > 0, over, np.nan), cmap="viridis", aspect="auto",
