@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from ._arrays import mean_rate_hz
 from .effects import Effect, apply_chain, build_effects, builds
 from .errors import InputError
-from .formats.rig import RigConfig
+from .formats.rig import RigConfig, bare_rig
 from .model import BoucWenParams
 
 FloatArray = NDArray[np.float64]
@@ -25,9 +25,7 @@ PREDICTIVE = ("creep", "dynamics", "asymmetry")
 
 
 def _config(params: BoucWenParams, sample_rate_hz: float) -> RigConfig:
-    return RigConfig(name="augmented", description="", seed=0, sample_rate_hz=sample_rate_hz, params=params,
-                     limit_v=np.full(params.n_inputs, np.inf), noise_rms_um=np.zeros(params.n_outputs),
-                     quantum_um=0.0)
+    return bare_rig(params, name="augmented", sample_rate_hz=sample_rate_hz, limit_v=np.inf)
 
 
 def _below_nyquist(table: dict[str, Any], sample_rate_hz: float) -> dict[str, Any]:

@@ -157,11 +157,6 @@ def _guard(command: str) -> Callable[[F], F]:
     return deco
 
 
-def _progress(quiet: bool) -> Reporter:
-    """The stage's progress on stderr: a bar with the time left on a terminal, timestamped lines elsewhere."""
-    return Reporter(quiet=quiet)
-
-
 def _distinct_output(output: Path, *inputs: Path) -> None:
     for p in inputs:
         if p.exists() and output.exists() and os.path.samefile(p, output):
@@ -220,7 +215,7 @@ def characterize(
     from .formats.rig import load_rig
 
     config = load_rig(rig)
-    with _progress(quiet) as say:
+    with Reporter(quiet=quiet) as say:
         rec = run(config, suite=suite, seed=seed, amplitude_v=amplitude, progress=say)
         _write_with_rrd(output, rrd, rec, progress=say)
     typer.echo(f"{output}: {len(rec.experiments)} experiments, {rec.n_samples} samples, rig {config.name}, seed {rec.seed}")
@@ -311,7 +306,7 @@ def identify(
     opts = IdentifyOptions(method=method, experiments=_csv(experiments), decimate=decimate, offsets=offsets,
                            initial_state=initial_state, max_nfev=max_nfev, max_seconds=max_seconds,
                            solver=solver)
-    with _progress(quiet) as say:
+    with Reporter(quiet=quiet) as say:
         res = run(rec, opts, progress=say)
     save_params(output, parameter_file(res, rec, opts, recording_file=recording))
     tr = res.fit["transfers"]
@@ -418,7 +413,7 @@ def compensate(
         typer.echo(f"{export}: {cmd.U.shape[0]} commands for inputs {', '.join(params.inputs)}{sat}")
         return
     assert config is not None and output is not None
-    with _progress(quiet) as say:
+    with Reporter(quiet=quiet) as say:
         say(f"{len(refs)} references on rig {config.name}, compensator {comp}, baseline {baseline}")
         run = run_log(params, refs, config, opts, baseline=None if baseline == "none" else baseline, seed=seed,
                       provenance=provenance | {"rig": config.name})
@@ -568,7 +563,7 @@ def diagnose(
     else:
         core, provenance = read_params_file(params_file).params, file_provenance(recording=recording,
                                                                                   params=params_file)
-    with _progress(quiet) as say:
+    with Reporter(quiet=quiet) as say:
         res = run(rec, core, progress=say)
     gap = dataclasses.replace(res.gap, provenance=provenance)
     texts = [(output, to_json(gap_document(gap)).encode())]
@@ -608,7 +603,7 @@ def blind(
     from .formats.blind import blind_document
     from .reports import blind_report
 
-    with _progress(quiet) as say:
+    with Reporter(quiet=quiet) as say:
         res = run(trials, start=start, jobs=jobs, campaign=campaign, scheduler=scheduler, progress=say)
     write_all_atomic([(output, to_json(blind_document(res)).encode())]
                      + (blind_report(res, report) if report is not None else []))
@@ -654,7 +649,7 @@ def sweep(
         _distinct_output(report, params_file)
     doc = read_params_file(params_file)
     config = load_rig(rig) if rig is not None else None
-    with _progress(quiet) as say:
+    with Reporter(quiet=quiet) as say:
         res = run(doc.params, plants=plants, spread=spread, seed=seed, rig=config, jobs=jobs, scheduler=scheduler,
                   provenance={"stage": "sweep", "mbwpipe_version": __version__,
                               **file_provenance(params=params_file)}, progress=say)
@@ -705,7 +700,7 @@ def view(
         diag = diagnosis_series(rec, classical, aug.params if aug else classical, aug.effects if aug else ())
     else:
         rec = read_recording(file)
-    with _progress(quiet) as say:
+    with Reporter(quiet=quiet) as say:
         views = write_rrd(out, rec, name=file.stem, diagnosis=diag, progress=say)
     typer.echo(f"{out}: " + ", ".join(f"{len(v)} {k}" for k, v in views.items() if v))
     if spawn:

@@ -26,7 +26,7 @@ import numpy as np
 
 from ._progress import Progress, finished
 from .errors import InputError
-from .formats.rig import DEFAULT_LIMIT_V, DEFAULT_SAMPLE_RATE_HZ, RigConfig
+from .formats.rig import DEFAULT_LIMIT_V, DEFAULT_SAMPLE_RATE_HZ, RigConfig, bare_rig
 from .formats.sweep import GROUPS, SweepResult
 from .model import BoucWenParams
 
@@ -71,10 +71,8 @@ def model_rig(params: BoucWenParams) -> RigConfig:
     RigConfig
         Named :data:`MODEL_RIG`, seed 0.
     """
-    return RigConfig(name=MODEL_RIG, description="the bare model: no noise, no effects", seed=0,
-                     sample_rate_hz=DEFAULT_SAMPLE_RATE_HZ, params=params,
-                     limit_v=np.full(params.n_inputs, DEFAULT_LIMIT_V), noise_rms_um=np.zeros(params.n_outputs),
-                     quantum_um=0.0)
+    return bare_rig(params, name=MODEL_RIG, sample_rate_hz=DEFAULT_SAMPLE_RATE_HZ, limit_v=DEFAULT_LIMIT_V,
+                    description="the bare model: no noise, no effects")
 
 
 def plant_figures(nominal: BoucWenParams, core: BoucWenParams, rig: RigConfig) -> dict[str, Any]:

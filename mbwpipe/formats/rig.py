@@ -113,6 +113,33 @@ class RigConfig:
         return self.params.outputs
 
 
+def bare_rig(params: BoucWenParams, *, name: str, sample_rate_hz: float, limit_v: float,
+             description: str = "") -> RigConfig:
+    """The plant of a model alone: its core, one limit on every input, no noise, no quantisation, no effects.
+
+    Parameters
+    ----------
+    params : BoucWenParams
+        The core.
+    name : str
+        The rig's name.
+    sample_rate_hz : float
+        Sample rate, Hz.
+    limit_v : float
+        Amplifier limit of every input, V (``inf``: none).
+    description : str, optional
+        Free text.
+
+    Returns
+    -------
+    RigConfig
+        Seed 0.
+    """
+    return RigConfig(name=name, description=description, seed=0, sample_rate_hz=sample_rate_hz, params=params,
+                     limit_v=np.full(params.n_inputs, float(limit_v)), noise_rms_um=np.zeros(params.n_outputs),
+                     quantum_um=0.0)
+
+
 def builtin_rigs() -> list[str]:
     """Names of the rigs shipped with mbwpipe.
 
