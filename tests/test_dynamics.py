@@ -1,0 +1,101 @@
+"""The dynamic model (mbwpipe.dynamics): the static case, the cascade, continuations, periodic states."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from mbwpipe import BoucWenParams, simulate
+from mbwpipe.dynamics import DynamicModel, State, estimate_state, periodic_state, simulate_dynamic
+from mbwpipe.errors import InputError
+
+P = BoucWenParams(D=[[0.17, 0.01], [0.02, 0.15]], A=[[0.06, 0.0], [0.0, 0.05]], B=[[0.007, 0], [0, 0.006]],
+                  Gamma=[[0.0016, 0], [0, 0.001]])
+
+
+def _linear(rng: np.random.Generator, nx: int = 12) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    A = np.diag(rng.uniform(-0.9, 0.9, nx))
+    return A, rng.normal(size=(nx, 2)), rng.normal(size=(2, nx))
+
+
+def _cascade(rng: np.random.Generator) -> DynamicModel:
+    A, Bw, C = _linear(rng)
+    nx = A.shape[0]
+    return DynamicModel(hysteresis=P, A=A, B_u=np.zeros((nx, 2)), B_w=Bw, C=C, D_u=np.zeros((2, 2)), D_w=np.eye(2),
+                        C_z=np.zeros((2, nx)), D_zu=np.eye(2), sample_time_s=1 / 6400)
+
+
+def _feedback(rng: np.random.Generator) -> DynamicModel:
+    A, B, C = _linear(rng)
+    return DynamicModel(hysteresis=P, A=A, B_u=B, B_w=0.1 * B, C=C, D_u=np.zeros((2, 2)), D_w=np.zeros((2, 2)),
+                        C_z=C, D_zu=np.zeros((2, 2)), sample_time_s=1 / 6400)
+
+
+def test_order_zero_is_the_static_model() -> None:
+    U = np.cumsum(np.random.default_rng(0).normal(size=(2000, 2)), axis=0)
+    model = DynamicModel.static(P)
+    assert (model.structure, model.order) == ("static", 0)
+    np.testing.assert_allclose(simulate_dynamic(model, U), simulate(P, U), rtol=0, atol=1e-12)
+
+
+def test_cascade_is_the_static_output_through_the_dynamics() -> None:
+    rng = np.random.default_rng(1)
+    model = _cascade(rng)
+    U = np.cumsum(rng.normal(size=(3000, 2)), axis=0)
+    _, expected, _ = signal.dlsim((model.A, model.B_w, model.C, model.D_w, model.sample_time_s), simulate(P, U))
+    assert model.structure == "cascade"
+    np.testing.assert_allclose(simulate_dynamic(model, U), expected, rtol=0, atol=1e-9)
+
+
+def test_feedback_moves_with_amplitude_where_a_cascade_scales() -> None:
+    """A feedback model's response is not proportional to the input; with B = Gamma = 0 it is linear."""
+    rng = np.random.default_rng(2)
+    model = _feedback(rng)
+    U = rng.normal(size=(4000, 2))
+    Y1, Y3 = simulate_dynamic(model, U), simulate_dynamic(model, 3 * U)
+    assert model.structure == "feedback"
+    assert np.max(np.abs(Y3 - 3 * Y1)) > 1e-3 * np.max(np.abs(Y3))
+    linear = DynamicModel(**{**model.__dict__, "hysteresis": P.replace(B=np.zeros((2, 2)), Gamma=np.zeros((2, 2)))})
+    np.testing.assert_allclose(simulate_dynamic(linear, 3 * U), 3 * simulate_dynamic(linear, U), atol=1e-9)
+
+
+@pytest.mark.parametrize("make", [_cascade, _feedback])
+def test_a_continuation_is_exact(make) -> None:
+    rng = np.random.default_rng(3)
+    model = make(rng)
+    U = rng.normal(size=(2000, 2)) * 20
+    whole = simulate_dynamic(model, U)
+    first, state = simulate_dynamic(model, U[:700], return_state=True)
+    np.testing.assert_array_equal(np.vstack([first, simulate_dynamic(model, U[700:], state=state)]), whole)
+
+
+def test_periodic_state_is_the_steady_state_of_repeated_periods() -> None:
+    rng = np.random.default_rng(4)
+    model = _feedback(rng)
+    U = rng.normal(size=(1024, 2)) * 20
+    steady = simulate_dynamic(model, np.vstack([U] * 8))[-1024:]
+    np.testing.assert_allclose(simulate_dynamic(model, U, state=periodic_state(model, U)), steady, atol=1e-9)
+
+
+def test_estimate_state_matches_the_first_samples_and_predicts_the_rest() -> None:
+    rng = np.random.default_rng(5)
+    model = _feedback(rng)
+    U = rng.normal(size=(1024, 2)) * 20
+    measured = simulate_dynamic(model, U, state=State(x=rng.normal(size=model.order), h=np.zeros(2)))
+    from_rest = simulate_dynamic(model, U)
+    estimated = simulate_dynamic(model, U, state=estimate_state(model, U, measured, 100))
+    assert np.max(np.abs(estimated - measured)) < 1e-3 * np.max(np.abs(from_rest - measured))
+
+
+def test_unstable_or_inconsistent_models_are_refused() -> None:
+    rng = np.random.default_rng(6)
+    good = _cascade(rng)
+    with pytest.raises(InputError, match="not stable"):
+        DynamicModel(**{**good.__dict__, "A": 1.01 * np.eye(good.order)})
+    with pytest.raises(InputError, match="shape"):
+        DynamicModel(**{**good.__dict__, "C": np.zeros((2, 3))})
+    with pytest.raises(InputError, match="sample time"):
+        DynamicModel(**{**good.__dict__, "sample_time_s": 0.0})
+    with pytest.raises(InputError, match="shape"):
+        simulate_dynamic(good, np.zeros((10, 3)))
