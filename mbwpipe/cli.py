@@ -385,7 +385,7 @@ def compensate(
     items = reference or ["paper"]
     _distinct_output(target, params_file, *(Path(r) for r in items if r not in BUILTIN))
     doc = read_params_file(params_file)
-    params = doc.params
+    params = doc.static_params(params_file, "compensate")
     config = load_rig(rig) if export is None else None
     refs = resolve(items, params, rate_hz=config.sample_rate_hz if config is not None else DEFAULT_SAMPLE_RATE_HZ)
     gains = None if gain is None else tuple(float(g) for g in _csv(gain) or ())
@@ -454,7 +454,7 @@ def _export_c(params_file: Path, directory: Path, *, compensator: str, loop: str
     rate = sample_rate if sample_rate is not None else DEFAULT_SAMPLE_RATE_HZ
     lim = limit if limit is not None else DEFAULT_LIMIT_V
     opts = CompensateOptions(compensator=comp, loop=loop, limit_v=lim, pinv=pinv)
-    params = doc.params
+    params = doc.static_params(params_file, "compensate --export-c")
     layout = layout_for(params, doc.effects if comp == "augmented" else (), sample_rate_hz=float(rate), options=opts)
     prov = {"parameters": params_file.name, "parameters sha256": file_provenance(params=params_file)["params_sha256"],
             "compensator": comp, "loop": loop, "sample rate (Hz)": f"{float(rate):g}",
@@ -564,7 +564,7 @@ def diagnose(
                        "classical model)", err=True)
         core, provenance = linear_core(rec), file_provenance(recording=recording) | {"core": LINEAR_CORE}
     else:
-        core, provenance = read_params_file(params_file).params, file_provenance(recording=recording,
+        core, provenance = read_params_file(params_file).static_params(params_file, "diagnose"), file_provenance(recording=recording,
                                                                                   params=params_file)
     with Reporter(quiet=quiet) as say:
         res = run(rec, core, progress=say)
@@ -653,7 +653,7 @@ def sweep(
     doc = read_params_file(params_file)
     config = load_rig(rig) if rig is not None else None
     with Reporter(quiet=quiet) as say:
-        res = run(doc.params, plants=plants, spread=spread, seed=seed, rig=config, jobs=jobs, scheduler=scheduler,
+        res = run(doc.static_params(params_file, "sweep"), plants=plants, spread=spread, seed=seed, rig=config, jobs=jobs, scheduler=scheduler,
                   provenance={"stage": "sweep", "mbwpipe_version": __version__,
                               **file_provenance(params=params_file)}, progress=say)
     write_all_atomic([(output, to_json(sweep_document(res)).encode())]
@@ -698,7 +698,7 @@ def view(
         if (rec.inputs, rec.outputs) != (gap.inputs, gap.outputs):
             raise InputError(f"{file.name} diagnoses inputs {list(gap.inputs)} / outputs {list(gap.outputs)}, "
                              f"{recording.name} has {list(rec.inputs)} / {list(rec.outputs)}")
-        classical = read_params_file(params).params
+        classical = read_params_file(params).static_params(params, "view")
         aug = read_params_file(augmented) if augmented is not None else None
         diag = diagnosis_series(rec, classical, aug.params if aug else classical, aug.effects if aug else ())
     else:

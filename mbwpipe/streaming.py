@@ -344,7 +344,7 @@ class Streaming:
         from .formats.params import read_params_file
 
         doc = read_params_file(path)
-        return cls(doc.params, doc.effects, sample_rate_hz=sample_rate_hz, options=options)
+        return cls(doc.static_params(path, "the streaming compensator"), doc.effects, sample_rate_hz=sample_rate_hz, options=options)
 
     @property
     def delay_s(self) -> float:

@@ -99,3 +99,61 @@ def test_unstable_or_inconsistent_models_are_refused() -> None:
         DynamicModel(**{**good.__dict__, "sample_time_s": 0.0})
     with pytest.raises(InputError, match="shape"):
         simulate_dynamic(good, np.zeros((10, 3)))
+
+
+@pytest.mark.parametrize("make", [_cascade, _feedback])
+def test_parameter_file_round_trip_of_a_dynamic_model(tmp_path, make) -> None:
+    import json
+
+    from mbwpipe.formats.params import read_params_file, save_params
+
+    model = make(np.random.default_rng(7))
+    save_params(tmp_path / "m.json", model)
+    body = json.loads((tmp_path / "m.json").read_text())
+    assert (body["version"], body["dynamics"]["structure"], body["dynamics"]["order"]) == (2, model.structure, 12)
+    doc = read_params_file(tmp_path / "m.json")
+    assert doc.model == model and doc.params == model.hysteresis and doc.structure == model.structure
+
+
+def test_a_static_file_stays_version_1_and_reads_as_order_0(tmp_path) -> None:
+    import json
+
+    from mbwpipe.formats.params import read_params_file, save_params
+
+    save_params(tmp_path / "s.json", P)
+    assert json.loads((tmp_path / "s.json").read_text())["version"] == 1
+    doc = read_params_file(tmp_path / "s.json")
+    assert (doc.dynamics, doc.model.order, doc.structure) == (None, 0, "static")
+
+
+def test_stages_that_need_a_static_model_refuse_a_dynamic_one(tmp_path) -> None:
+    from typer.testing import CliRunner
+
+    from mbwpipe.cli import app
+    from mbwpipe.formats.params import load_params, save_params
+
+    save_params(tmp_path / "m.json", _feedback(np.random.default_rng(8)))
+    with pytest.raises(InputError, match="feedback model of order 12"):
+        load_params(tmp_path / "m.json")
+    res = CliRunner().invoke(app, ["sweep", str(tmp_path / "m.json"), "-o", str(tmp_path / "s.json")])
+    assert res.exit_code == 2 and "takes a static model" in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "s.json").exists()
+
+
+def test_a_malformed_dynamics_table_is_a_format_error(tmp_path) -> None:
+    import json
+
+    from mbwpipe.errors import FormatError
+    from mbwpipe.formats.params import read_params_file, save_params
+
+    save_params(tmp_path / "m.json", _cascade(np.random.default_rng(9)))
+    body = json.loads((tmp_path / "m.json").read_text())
+    body["dynamics"]["ordre"] = body["dynamics"].pop("order")
+    (tmp_path / "bad.json").write_text(json.dumps(body))
+    with pytest.raises(FormatError, match="order"):
+        read_params_file(tmp_path / "bad.json")
+    body["dynamics"]["order"] = body["dynamics"].pop("ordre")
+    body["dynamics"]["structure"] = "feedback"
+    (tmp_path / "bad.json").write_text(json.dumps(body))
+    with pytest.raises(FormatError, match="cascade"):
+        read_params_file(tmp_path / "bad.json")
