@@ -59,7 +59,7 @@ import time
 from pathlib import Path
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, get_args
 
 import numpy as np
@@ -101,6 +101,12 @@ SHAPE_GRID = np.geomspace(0.05, 60.0, 9)  # B + Gamma and B - Gamma times the in
 N_GRID_STARTS = 3  # distinct grid cells refined by nonlinear least squares
 RIDGE_CORRELATION = 0.999  # |corr(D_jj, A_jj)| above this: warn that the saturation is not determined
 EXPLAINED_WARN = 0.99  # an output whose static model explains less of its variance is flagged
+#: ``initial_state="auto"`` on lab records keeps the history ``rest`` unless its residual energy (the cost
+#: fitted) exceeds that of a free initial state per record by more than this share: a start away from rest
+#: shows as a misfit that a free state removes (a factor of 4 and more on the records starting mid-loop that
+#: the tests simulate), model-class misfit that a free state merely absorbs as a few per cent (9 % on the
+#: measured P-885 record, whose start is a step from rest).
+REST_COST = 0.25
 
 
 @dataclass(frozen=True)
@@ -127,7 +133,11 @@ class IdentifyOptions:
         whose first command is reached by a jump from 0 V (a record that
         starts with a command step from rest); ``fit``: the initial state of
         each experiment is a parameter (measured data, unknown history);
-        ``auto``: ``fit`` for lab recordings, ``zero`` for simulated ones.
+        ``auto``: ``zero`` for simulated recordings; for lab ones ``rest``
+        unless the records reject it, then ``fit`` (both are fitted: a
+        degenerate ``rest`` fit, or a residual energy above 1 +
+        :data:`REST_COST` times the free state's, rejects it; the reasoning
+        is in :func:`identify`).
     max_nfev : int
         Evaluation budget of each nonlinear least-squares problem.
     max_seconds : float, optional
@@ -1169,6 +1179,26 @@ def identify(rec: Recording, options: IdentifyOptions | None = None, *,
         Called with the name of each fit stage as it starts, and the stages done of all
         (:class:`mbwpipe._progress.Progress`).
 
+    Notes
+    -----
+    ``initial_state="auto"`` on a lab recording fits it twice, with the
+    history ``rest`` and with a free initial state per record (``fit``), and
+    keeps ``rest`` unless the records reject it.  A free state is the safe
+    hypothesis about an unknown history, but it is not free: on a record of
+    one amplitude at one rate, the transient from the record's start is the
+    only information on how fast the loop saturates; a free state absorbs it,
+    and with it any misfit of the model class (creep, dynamics), and leaves
+    D and A on a ridge that predicts other amplitudes badly (the measured
+    P-885 record: correlation 1.0000, the held-out error doubled).  ``rest``
+    (h = 0 at 0 V, the first command reached by a jump; the same as ``zero``
+    when the first command is 0 V) uses that transient.  The records reject
+    it when its fit ends in a degenerate corner (a state at 0 V that is not
+    zero, such as a remanent state after an earlier drive) or when its
+    residual energy exceeds the free state's by more than :data:`REST_COST`
+    (a start away from rest leaves a misfit that a free state removes).
+    The decision is made on the training records alone and is recorded in
+    the data stage of ``stages`` (``initial_state_choice``).
+
     Raises
     ------
     IdentificationError
@@ -1178,10 +1208,78 @@ def identify(rec: Recording, options: IdentifyOptions | None = None, *,
     opts = options or IdentifyOptions()
     t0 = time.perf_counter()
     deadline = None if opts.max_seconds is None else t0 + opts.max_seconds
-    data, units, step, share, moving = _prepare(rec, opts)
-    say = counted(progress, _stage_count(data, rec, opts))
-    fit_h0 = opts.initial_state == "fit" or (opts.initial_state == "auto" and rec.source == "lab")
-    rest = opts.initial_state == "rest"
+    if opts.initial_state != "auto" or rec.source != "lab":
+        state = opts.initial_state if opts.initial_state != "auto" else "zero"
+        data = _prepare(rec, replace(opts, initial_state=state))
+        return _identify_from(rec, opts, state, data, deadline, counted(progress, _stage_count(data[0], rec, opts)))
+    return _identify_lab(rec, opts, deadline, progress)
+
+
+def _identify_lab(rec: Recording, opts: IdentifyOptions, deadline: float | None,
+                  progress: Progress | None) -> IdentifyResult:
+    """``initial_state="auto"`` on lab records: the history ``rest`` unless the records reject it (:data:`REST_COST`).
+
+    A free initial state per record (``fit``) is the safe hypothesis about an
+    unknown history, but it is not free: on a record of one amplitude at one
+    rate the transient from the record's start is the only information on
+    how fast the loop saturates, and a free state absorbs it (and any misfit
+    of the model class: creep, dynamics), leaving D and A on a ridge that
+    predicts other amplitudes badly.  A record that starts from rest at
+    0 V (``rest``, the same as ``zero`` for a record whose first command is
+    0 V) carries that information in its start.  So both are fitted on the
+    training records and ``rest`` is kept unless the records reject it: its
+    fit ends in a degenerate corner (a state at 0 V that is not zero, e.g.
+    a remanent state after an earlier drive), or its residual energy
+    exceeds the free state's by more than :data:`REST_COST` (a start away
+    from rest, which a wrong history shows as a misfit a free state
+    removes).  The choice, both fits' residual energies and any refusal are
+    in the data stage of ``stages`` (``initial_state_choice``).
+    """
+    rest_data = _prepare(rec, replace(opts, initial_state="rest"))
+    fit_data = _prepare(rec, replace(opts, initial_state="fit"))
+    say = counted(progress, _stage_count(rest_data[0], rec, opts) + _stage_count(fit_data[0], rec, opts))
+    results: dict[str, IdentifyResult] = {}
+    refused: dict[str, IdentificationError] = {}
+    for state, data in (("fit", fit_data), ("rest", rest_data)):
+        try:
+            results[state] = _identify_from(rec, opts, state, data, deadline, say)
+        except IdentificationError as exc:
+            refused[state] = exc
+    if not results:
+        raise refused["fit"]
+    energy = {state: _residual_energy(res, rec) for state, res in results.items()}
+    if "rest" not in results:
+        chosen, why = "fit", "rest refused: " + str(refused["rest"])
+    elif "fit" not in results:
+        chosen, why = "rest", "fit refused: " + str(refused["fit"])
+    elif energy["rest"] > (1.0 + REST_COST) * energy["fit"]:
+        chosen, why = "fit", (f"rest rejected: its residual energy is {energy['rest'] / energy['fit']:.4g} times the "
+                              f"free state's (more than 1 + {REST_COST:g})")
+    else:
+        chosen, why = "rest", (f"rest kept: its residual energy is {energy['rest'] / energy['fit']:.4g} times the "
+                               f"free state's (at most 1 + {REST_COST:g})")
+    res = results[chosen]
+    res.stages[0]["initial_state_choice"] = {"chosen": chosen, "reason": why,
+                                             "residual_energy": {k: energy[k] for k in sorted(energy)}}
+    return res
+
+
+def _residual_energy(res: IdentifyResult, rec: Recording) -> float:
+    """Sum over the experiments and outputs of a fit report of (samples x RMS^2 / output range^2): the cost fitted."""
+    total = 0.0
+    for name, outs in res.fit["experiments"].items():
+        n = len(rec.experiment(name).t)
+        total += sum(n * (v["rms_um"] / v["range_um"]) ** 2 for v in outs.values() if v["range_um"] > 0)
+    return total
+
+
+def _identify_from(rec: Recording, opts: IdentifyOptions, state: str,
+                   prepared: tuple[list[_Data], _Units, float, float, list[str]], deadline: float | None,
+                   say: Callable[[str], None]) -> IdentifyResult:
+    """:func:`identify` with the initial state ``state`` (zero, rest or fit) on the data ``prepared``."""
+    data, units, step, share, moving = prepared
+    fit_h0 = state == "fit"
+    rest = state == "rest"
     stages: list[dict[str, Any]] = [{"stage": "data", "normalisation": {
         "input_ranges_v": units.u.tolist(), "output_ranges_um": units.y.tolist()},
         "path_step_of_range": step, "fit_samples": int(sum(d.U.shape[0] for d in data)),
