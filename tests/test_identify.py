@@ -244,7 +244,8 @@ def test_unknown_initial_state_is_fitted():
     rng = np.random.default_rng(3)
     yl = y[cut:] + rng.normal(0, 0.01, y.size - cut) - 1.7  # 10 nm noise, a sensor offset
     rec = Recording(("x",), ("x",), (Experiment("lab", t[cut:] - t[cut], u[cut:, None], yl[:, None]),), source="lab")
-    res = identify(rec)  # auto: lab data -> initial state fitted
+    res = identify(rec)  # auto: lab data starting mid-loop -> rest rejected, initial state fitted
+    assert res.stages[0]["initial_state_choice"]["chosen"] == "fit"
     got = res.params
     np.testing.assert_allclose([got.D[0, 0], got.A[0, 0], got.B[0, 0], got.Gamma[0, 0]],
                                [0.16, 0.06, 0.007, 0.002], rtol=0.03)
@@ -347,3 +348,38 @@ def test_rest_initial_state_reaches_the_first_command_from_0_v():
                                rtol=0.03)
     assert res.fit["transfers"]["x<-x"]["rms_um"] < 0.021
     assert res.stages[0]["initial_state"].startswith("rest")
+
+
+def _from_rest_and_mid_loop():
+    """One 0-3.6 V amplitude at 1 Hz (the P-885 protocol): a record that starts with the step from rest, and the
+    same actuator recorded from a falling branch after 1.65 cycles (a state far from the one rest implies)."""
+    from mbwpipe import BoucWenParams
+
+    p = BoucWenParams(D=[[20.0]], A=[[9.0]], B=[[0.45]], Gamma=[[0.07]], inputs=("x",), outputs=("x",))
+    t = np.arange(4_330) / 200.0
+    u = 1.8 + 1.8 * np.sin(2 * np.pi * t)
+    y = simulate(p, np.concatenate([[0.0], u])[:, None])[1:, 0] + np.random.default_rng(6).normal(0.0, 0.02, t.size)
+    cut = 330
+    rest = Experiment("m", t[:4_000], u[:4_000, None], y[:4_000, None])
+    mid = Experiment("m", t[cut:] - t[cut], u[cut:, None], y[cut:, None])
+    return p, rest, mid
+
+
+def test_auto_initial_state_on_lab_records_keeps_rest_unless_the_record_rejects_it():
+    p, rest_exp, mid_exp = _from_rest_and_mid_loop()
+    from_rest = Recording(("x",), ("x",), (rest_exp,), source="lab")
+    res = identify(from_rest)
+    choice = res.stages[0]["initial_state_choice"]
+    assert choice["chosen"] == "rest" and choice["reason"].startswith("rest kept")
+    assert res.stages[0]["initial_state"].startswith("rest")
+    explicit = identify(from_rest, IdentifyOptions(initial_state="rest"))
+    np.testing.assert_array_equal(res.params.A, explicit.params.A)
+    # recorded mid-loop, rest leaves a misfit that a free state removes: fitted, and the parameters recovered
+    mid = identify(Recording(("x",), ("x",), (mid_exp,), source="lab"))
+    assert mid.stages[0]["initial_state_choice"]["chosen"] == "fit"
+    got = mid.params
+    np.testing.assert_allclose([got.D[0, 0], got.A[0, 0], got.B[0, 0], got.Gamma[0, 0]], [20.0, 9.0, 0.45, 0.07],
+                               rtol=0.03)
+    # a simulated recording keeps h = 0 at its first sample, whatever it holds
+    sim = identify(Recording(("x",), ("x",), (mid_exp,), source="simulated"))
+    assert "initial_state_choice" not in sim.stages[0] and sim.stages[0]["initial_state"].startswith("zero")
