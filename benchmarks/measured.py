@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mbwpipe.errors import IdentificationError
 from mbwpipe.identify import IdentifyOptions, identify
 from mbwpipe.ingest import ingest
 from mbwpipe.model import simulate
@@ -37,17 +38,25 @@ def _params_text(res) -> str:
 
 
 def main() -> None:
-    cases = (("SmartHysteresis 150 V", DATA / "smarthysteresis" / "hysteresis_v_150_1hz.csv", "auto"),
-             ("P-885 0-3.6 V", DATA / "p885" / "p885_model_1hz_3v6pp.csv", "auto"),
-             ("P-885 0-3.6 V", DATA / "p885" / "p885_model_1hz_3v6pp.csv", "rest"))
+    cases = [(name, path, initial) for name, path in (
+        ("SmartHysteresis 150 V", DATA / "smarthysteresis" / "hysteresis_v_150_1hz.csv"),
+        ("P-885 0-3.6 V", DATA / "p885" / "p885_model_1hz_3v6pp.csv")) for initial in ("auto", "rest", "fit", "zero")]
+    identify(ingest([cases[0][1]]), IdentifyOptions(initial_state="fit"))  # the kernels compiled before any timing
+    held_out = {}
     for name, path, initial in cases:
         rec = ingest([path])
         t0 = time.perf_counter()
-        res = identify(rec, IdentifyOptions(initial_state=initial))
+        try:
+            res = identify(rec, IdentifyOptions(initial_state=initial))
+        except IdentificationError as exc:
+            print(f"{name}, initial state {initial}: refused ({str(exc)[:100]}...)", flush=True)
+            continue
         dt = time.perf_counter() - t0
         (key, tr), = res.fit["transfers"].items()
-        print(f"{name}, initial state {initial}: {key} in-sample RMS {tr['rms_um']:.3f} µm = {tr['rms_pct']:.2f} % "
-              f"of range, explained {tr['explained']:.5f}, {dt:.1f} s", flush=True)
+        choice = res.stages[0].get("initial_state_choice")
+        chosen = f" (chose {choice['chosen']}: {choice['reason'][:90]})" if choice else ""
+        print(f"{name}, initial state {initial}{chosen}: {key} in-sample RMS {tr['rms_um']:.3f} µm = "
+              f"{tr['rms_pct']:.2f} % of range, explained {tr['explained']:.5f}, {dt:.1f} s", flush=True)
         print(f"  {_params_text(res)}")
         for warning in res.fit["warnings"]:
             print(f"  warning: {warning}")
@@ -59,6 +68,11 @@ def main() -> None:
             rms = float(np.sqrt(np.mean(r**2)))
             print(f"  held out p885_test_1hz_varamp: RMS {rms:.3f} µm = {100 * rms / np.ptp(e.Y[start:]):.2f} % of "
                   f"range (from sample {start}, h = 0 at the first sample)")
+            held_out[initial] = rms
+    if held_out:
+        best = min(v for k, v in held_out.items() if k != "auto")
+        print(f"P-885 held out: the default (auto) {held_out['auto']:.3f} µm, {held_out['auto'] / best:.2f} times the "
+              f"best of rest, fit and zero ({best:.3f} µm)")
 
 
 if __name__ == "__main__":
