@@ -8,6 +8,11 @@ mbwpipe was tuned to (``tests/data/*/SOURCE.md`` for sources and licences):
   (0-3.6 V unipolar); held out: ``p885_test_1hz_varamp`` of the same device,
   predicted from h = 0 with its start-up segment (before the first turning
   point, as in diagnose) left out and its offset removed.
+
+Each record is identified with the default initial state (``auto``, which
+decides on the training record alone) and with each of ``rest``, ``fit``
+and ``zero``; the last line gives the default's held-out error over the
+best of the three.
 """
 
 from __future__ import annotations
@@ -71,7 +76,7 @@ def main() -> None:
             held_out[initial] = rms
     if held_out:
         best = min(v for k, v in held_out.items() if k != "auto")
-        print(f"P-885 held out: the default (auto) {held_out['auto']:.3f} µm, {held_out['auto'] / best:.2f} times the "
+        print(f"P-885 held out: the default (auto) {held_out['auto']:.3f} µm, {held_out['auto'] / best:.3f} times the "
               f"best of rest, fit and zero ({best:.3f} µm)")
 
 

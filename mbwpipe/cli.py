@@ -283,7 +283,8 @@ def identify(
     ] = True,
     initial_state: Annotated[InitialState, typer.Option("--initial-state", help="zero (h = 0 at each record's start), rest (h = 0 at 0 V before "
                           "it: the record starts with a command step from rest), fit (a parameter per record; unknown "
-                          "history) or auto (fit for lab recordings, zero for simulated ones).")
+                          "history) or auto (zero for simulated recordings; for lab ones rest unless the records reject it, "
+                          "then fit).")
     ] = "auto",
     max_nfev: Annotated[int, typer.Option("--max-nfev", help="Evaluation budget of each nonlinear fit.")] = 2000,
     max_seconds: Annotated[
