@@ -102,11 +102,15 @@ N_GRID_STARTS = 3  # distinct grid cells refined by nonlinear least squares
 RIDGE_CORRELATION = 0.999  # |corr(D_jj, A_jj)| above this: warn that the saturation is not determined
 EXPLAINED_WARN = 0.99  # an output whose static model explains less of its variance is flagged
 #: ``initial_state="auto"`` on lab records keeps the history ``rest`` unless its residual energy (the cost
-#: fitted) exceeds that of a free initial state per record by more than this share: a start away from rest
-#: shows as a misfit that a free state removes (a factor of 4 and more on the records starting mid-loop that
-#: the tests simulate), model-class misfit that a free state merely absorbs as a few per cent (9 % on the
-#: measured P-885 record, whose start is a step from rest).
-REST_COST = 0.25
+#: fitted) is more than this many times that of a free initial state per record (its RMS error twice).  A
+#: wrong history leaves a misfit after the record's start that a free state removes almost entirely (21 to
+#: 740 times less energy on simulated one-amplitude records cut mid-loop, 5 to 57 times with creep and a
+#: sensor delay besides); model-class misfit that a free
+#: state merely absorbs at the start gains much less (1.09 on the measured P-885 record, which starts with a
+#: step from rest; up to 2.1 on simulated records from rest with 1 to 4 % creep and a one-sample sensor
+#: delay, whose models from rest predicted other amplitudes 1.6 to 2.5 times better).  The factor lies
+#: between the two groups (docs/guide/identify.md gives where they overlap).
+REST_REJECT_RATIO = 4.0
 
 
 @dataclass(frozen=True)
@@ -135,8 +139,8 @@ class IdentifyOptions:
         each experiment is a parameter (measured data, unknown history);
         ``auto``: ``zero`` for simulated recordings; for lab ones ``rest``
         unless the records reject it, then ``fit`` (both are fitted: a
-        degenerate ``rest`` fit, or a residual energy above 1 +
-        :data:`REST_COST` times the free state's, rejects it; the reasoning
+        degenerate ``rest`` fit, or a residual energy above
+        :data:`REST_REJECT_RATIO` times the free state's, rejects it; the reasoning
         is in :func:`identify`).
     max_nfev : int
         Evaluation budget of each nonlinear least-squares problem.
@@ -1194,8 +1198,10 @@ def identify(rec: Recording, options: IdentifyOptions | None = None, *,
     when the first command is 0 V) uses that transient.  The records reject
     it when its fit ends in a degenerate corner (a state at 0 V that is not
     zero, such as a remanent state after an earlier drive) or when its
-    residual energy exceeds the free state's by more than :data:`REST_COST`
-    (a start away from rest leaves a misfit that a free state removes).
+    residual energy is more than :data:`REST_REJECT_RATIO` times the free
+    state's (a start away from rest leaves a misfit that a free state
+    removes; creep or a sensor delay that a free state merely absorbs at the
+    start costs ``rest`` much less).
     The decision is made on the training records alone and is recorded in
     the data stage of ``stages`` (``initial_state_choice``).
 
@@ -1217,7 +1223,7 @@ def identify(rec: Recording, options: IdentifyOptions | None = None, *,
 
 def _identify_lab(rec: Recording, opts: IdentifyOptions, deadline: float | None,
                   progress: Progress | None) -> IdentifyResult:
-    """``initial_state="auto"`` on lab records: the history ``rest`` unless the records reject it (:data:`REST_COST`).
+    """``initial_state="auto"`` on lab records: the history ``rest`` unless the records reject it (:data:`REST_REJECT_RATIO`).
 
     A free initial state per record (``fit``) is the safe hypothesis about an
     unknown history, but it is not free: on a record of one amplitude at one
@@ -1229,8 +1235,8 @@ def _identify_lab(rec: Recording, opts: IdentifyOptions, deadline: float | None,
     0 V) carries that information in its start.  So both are fitted on the
     training records and ``rest`` is kept unless the records reject it: its
     fit ends in a degenerate corner (a state at 0 V that is not zero, e.g.
-    a remanent state after an earlier drive), or its residual energy
-    exceeds the free state's by more than :data:`REST_COST` (a start away
+    a remanent state after an earlier drive), or its residual energy is
+    more than :data:`REST_REJECT_RATIO` times the free state's (a start away
     from rest, which a wrong history shows as a misfit a free state
     removes).  The choice, both fits' residual energies and any refusal are
     in the data stage of ``stages`` (``initial_state_choice``).
@@ -1252,12 +1258,12 @@ def _identify_lab(rec: Recording, opts: IdentifyOptions, deadline: float | None,
         chosen, why = "fit", "rest refused: " + str(refused["rest"])
     elif "fit" not in results:
         chosen, why = "rest", "fit refused: " + str(refused["fit"])
-    elif energy["rest"] > (1.0 + REST_COST) * energy["fit"]:
+    elif energy["rest"] > REST_REJECT_RATIO * energy["fit"]:
         chosen, why = "fit", (f"rest rejected: its residual energy is {energy['rest'] / energy['fit']:.4g} times the "
-                              f"free state's (more than 1 + {REST_COST:g})")
+                              f"free state's (more than {REST_REJECT_RATIO:g})")
     else:
         chosen, why = "rest", (f"rest kept: its residual energy is {energy['rest'] / energy['fit']:.4g} times the "
-                               f"free state's (at most 1 + {REST_COST:g})")
+                               f"free state's (at most {REST_REJECT_RATIO:g})")
     res = results[chosen]
     res.stages[0]["initial_state_choice"] = {"chosen": chosen, "reason": why,
                                              "residual_energy": {k: energy[k] for k in sorted(energy)}}

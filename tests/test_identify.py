@@ -380,6 +380,15 @@ def test_auto_initial_state_on_lab_records_keeps_rest_unless_the_record_rejects_
     got = mid.params
     np.testing.assert_allclose([got.D[0, 0], got.A[0, 0], got.B[0, 0], got.Gamma[0, 0]], [20.0, 9.0, 0.45, 0.07],
                                rtol=0.03)
+    # from rest again, with what a real stack adds (4 % creep through a 2 s lag, one sample of sensor delay): a
+    # free state absorbs the creep's start and halves the misfit, not enough to reject rest
+    from scipy import signal
+
+    _, creep, _ = signal.lsim(([0.04 * 20.0], [2.0, 1.0]), rest_exp.U[:, 0], rest_exp.t)
+    y_real = np.concatenate([rest_exp.Y[:1, 0], rest_exp.Y[:-1, 0]]) + creep
+    real = identify(Recording(("x",), ("x",), (Experiment("m", rest_exp.t, rest_exp.U, y_real[:, None]),),
+                              source="lab"))
+    assert real.stages[0]["initial_state_choice"]["chosen"] == "rest"
     # a simulated recording keeps h = 0 at its first sample, whatever it holds
     sim = identify(Recording(("x",), ("x",), (mid_exp,), source="simulated"))
     assert "initial_state_choice" not in sim.stages[0] and sim.stages[0]["initial_state"].startswith("zero")
