@@ -42,6 +42,18 @@ def test_recording_v1():
     assert e.R is None and e.info == {"frequency_hz": 50.0} and e.kind == "sine"
     np.testing.assert_array_equal(run.R, 0.5 * run.Y)
     assert run.info["compensator"] == "bouc-wen" and rec.rig_config == 'format = "mbwpipe.rig"\n'
+    assert e.period_samples == 0 and run.period_samples == 0  # v1 has no period: not periodic
+
+
+def test_recording_v2_reads_its_periods():
+    rec = read_recording(GOLDEN / "recording_v2.mcap")
+    v1 = read_recording(GOLDEN / "recording_v1.mcap")
+    assert [e.name for e in rec.experiments] == ["sine_a", "run_a", "periodic_a"]
+    assert [e.period_samples for e in rec.experiments] == [0, 0, 5]
+    for a, b in zip(rec.experiments, v1.experiments):
+        np.testing.assert_array_equal(a.U, b.U)
+    p = rec.experiments[2]
+    np.testing.assert_allclose(p.U[5:], p.U[:-5], atol=1e-12)  # 4 periods of 5 samples
 
 
 def test_params_v1_reads_and_writes_back():

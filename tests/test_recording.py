@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -38,6 +39,28 @@ def test_round_trip_is_exact(tmp_path):
         np.testing.assert_array_equal(a.Y, b.Y)
 
 
+def test_period_round_trips_and_is_written_in_the_experiment_record(tmp_path):
+    rec = small_recording(N=1000)
+    e0, e1 = rec.experiments
+    rec = Recording(rec.inputs, rec.outputs, (dataclasses.replace(e0, period_samples=250), e1), source="lab")
+    write_recording(tmp_path / "r.mcap", rec)
+    back = read_recording(tmp_path / "r.mcap")
+    assert [e.period_samples for e in back.experiments] == [250, 0]
+    assert back.select(None, ["q"]).experiments[0].period_samples == 250
+    with open(tmp_path / "r.mcap", "rb") as fh:
+        meta = [dict(m.metadata) for m in make_reader(fh).iter_metadata()]
+    assert meta[0]["version"] == "2" and [m["period_samples"] for m in meta[1:]] == ["250", "0"]
+
+
+def test_period_is_validated():
+    t = np.arange(12.0)
+    for bad, message in ((5, "not a whole number of periods of 5"), (-1, "non-negative integer"),
+                         (2.0, "non-negative integer"), (True, "non-negative integer")):
+        with pytest.raises(InputError, match=message):
+            Experiment("e", t, np.zeros((12, 1)), np.zeros((12, 1)), period_samples=bad)
+    assert Experiment("e", t, np.zeros((12, 1)), np.zeros((12, 1)), period_samples=np.int64(12)).period_samples == 12
+
+
 def test_same_content_same_bytes(tmp_path):
     write_recording(tmp_path / "a.mcap", small_recording())
     write_recording(tmp_path / "b.mcap", small_recording())
@@ -58,7 +81,7 @@ def test_blocks_and_schema_decode_with_plain_mcap_tools(tmp_path):
         counts = summary.statistics.channel_message_counts
         assert sum(counts.values()) == 2 * 2 * 3  # 2 experiments x (u, y) x 3 blocks of 10,000
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
-        assert meta["mbwpipe.recording"]["version"] == "1"
+        assert meta["mbwpipe.recording"]["version"] == str(fmt.FORMAT_VERSION) == "2"
         for channel in summary.channels.values():
             assert channel.message_encoding == "cdr"
         y = next(c for c in summary.channels.values() if c.topic == "/e0/y")

@@ -4,7 +4,7 @@ This module alone knows the format.  A recording holds named experiments,
 each with its time base ``t`` (N,) in s, inputs ``U`` (N, k) in V and
 outputs ``Y`` (N, n) in µm, and what was excited.
 
-Layout of format ``mbwpipe.recording`` version 1
+Layout of format ``mbwpipe.recording`` version 2
 ------------------------------------------------
 - Metadata record ``mbwpipe.recording``: ``format``, ``version`` (integer as
   text), ``mbwpipe_version``, ``source`` (``simulated`` or ``lab``), ``seed``
@@ -14,7 +14,9 @@ Layout of format ``mbwpipe.recording`` version 1
   ``provenance`` (JSON object).
 - One metadata record ``mbwpipe.experiment`` per experiment, in order:
   ``name``, ``n_samples``, ``excited`` (JSON list of input names), ``kind``,
-  ``info`` (JSON object), ``time_offset_ns``.
+  ``info`` (JSON object), ``time_offset_ns``, ``period_samples`` (integer as
+  text: the samples of one period of a periodic input, the experiment being a
+  whole number of periods; ``0``: not periodic or unknown).
 - Attachment ``rig.toml`` (media type ``application/toml``) when the
   recording was simulated: the rig configuration it came from.
 - Channels ``/<experiment>/u``, ``/<experiment>/y`` and, for run logs of
@@ -27,6 +29,7 @@ Layout of format ``mbwpipe.recording`` version 1
   ``time_offset_ns`` (experiments follow one another on the file's clock).
 
 Readers accept versions up to ``FORMAT_VERSION`` and reject newer ones.
+Version 1 is version 2 without ``period_samples``; it reads as period 0.
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ from .._arrays import column_ranges
 from ..errors import FormatError, InputError
 
 FORMAT_NAME = "mbwpipe.recording"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 BLOCK_SAMPLES = 10_000
 SCHEMA_NAME = "mbwpipe_msgs/msg/SampleBlock"
 SCHEMA_TEXT = """\
@@ -90,12 +93,17 @@ class Experiment:
         JSON-serialisable details (waveform, saturation counts ...).
     R : array_like, shape (N, n), optional
         The reference the outputs were to follow, µm (run logs of compensate).
+    period_samples : int
+        Samples of one period of a periodic input; the experiment is then a
+        whole number of periods (N % period_samples == 0).  0: not periodic
+        or unknown.
 
     Raises
     ------
     InputError
         A bad name, fewer than 2 samples, arrays of different lengths or
-        shapes, NaN or infinite values, or time not strictly increasing.
+        shapes, NaN or infinite values, time not strictly increasing, or a
+        period that is negative, not an integer or does not divide N.
     """
 
     name: str
@@ -106,6 +114,7 @@ class Experiment:
     kind: str = ""
     info: dict[str, Any] = field(default_factory=dict)
     R: FloatArray | None = None
+    period_samples: int = 0
 
     def __post_init__(self) -> None:
         if not self.name or any(not (c.isalnum() or c in "_-.") for c in self.name):
@@ -138,6 +147,12 @@ class Experiment:
         if np.any(dt <= 0):
             bad = int(np.argmax(dt <= 0)) + 1
             raise InputError(f"experiment {self.name}: time is not strictly increasing at sample {bad}")
+        P = self.period_samples
+        if isinstance(P, bool) or not isinstance(P, (int, np.integer)) or P < 0:
+            raise InputError(f"experiment {self.name}: period_samples must be a non-negative integer, got {P!r}")
+        if P and N % int(P):
+            raise InputError(f"experiment {self.name}: {N} samples are not a whole number of periods of {int(P)}")
+        object.__setattr__(self, "period_samples", int(P))
         for arr in (t, U, Y) + ((R,) if R is not None else ()):
             arr.setflags(write=False)
         object.__setattr__(self, "R", R)
@@ -298,7 +313,7 @@ class Recording:
                 continue
             exps.append(Experiment(e.name, e.t, e.U[:, ji], e.Y[:, io],
                                    excited=tuple(x for x in e.excited if x in ins), kind=e.kind, info=e.info,
-                                   R=None if e.R is None else e.R[:, io]))
+                                   R=None if e.R is None else e.R[:, io], period_samples=e.period_samples))
         if not exps:
             raise InputError(f"no experiment keeps the inputs other than {list(ins)} at rest")
         return Recording(ins, outs, tuple(exps), self.source, self.seed, self.provenance, self.rig_config)
@@ -442,6 +457,7 @@ def write_recording(path: str | os.PathLike[str], rec: Recording) -> None:
                     "kind": e.kind,
                     "info": json.dumps(e.info, sort_keys=True),
                     "time_offset_ns": str(offset_ns),
+                    "period_samples": str(e.period_samples),
                 },
             )
             groups: tuple[tuple[str, tuple[str, ...], str, FloatArray], ...] = (
@@ -519,7 +535,7 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
                     exp_meta.append(dict(m.metadata))
             if head is None:
                 raise FormatError(f"{p}: MCAP file without an {FORMAT_NAME} metadata record: not an mbwpipe recording")
-            _check_header(head, p)
+            version = _check_header(head, p)
             rig_config = None
             for a in reader.iter_attachments():
                 if a.name == "rig.toml":
@@ -567,6 +583,7 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
                     kind=em.get("kind", ""),
                     info=json.loads(em.get("info", "{}")),
                     R=parts["ref"][1] if "ref" in parts else None,
+                    period_samples=int(em["period_samples"]) if version >= 2 else 0,  # v1: not periodic
                 )
             )
         return Recording(

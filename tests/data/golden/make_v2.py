@@ -31,3 +31,17 @@ attribution = {"classical_excess_power_over_noise": 8.0, "shares": {"creep": 0.6
 g = Gap(inputs=v1.inputs, outputs=v1.outputs, verdict=verdict, candidates=v1.candidates, attribution=attribution,
         where=v1.where, heldout=v1.heldout, method=v1.method, augmented=v1.augmented, provenance=v1.provenance)
 (out / "gap_v2.json").write_text(to_json(gap_document(g)))
+
+# mbwpipe.recording 2 (added by mbwpipe 0.10.0 when the recording format reached version 2; run this section
+# alone): the v1 file's experiments (period 0) and a third one, a 200 Hz sine at 1 kHz: 4 periods of 5 samples
+import numpy as np  # noqa: E402
+
+from mbwpipe.formats.recording import Experiment, Recording, read_recording, write_recording  # noqa: E402
+
+r1 = read_recording(out / "recording_v1.mcap")
+t = r1.experiments[0].t
+U = np.column_stack([10 * np.sin(2 * np.pi * 200 * t), np.zeros_like(t)])
+e3 = Experiment("periodic_a", t, U, 0.2 * U, excited=("a",), kind="sine", period_samples=5)
+rec = Recording(r1.inputs, r1.outputs, r1.experiments + (e3,), source=r1.source, seed=r1.seed,
+                provenance=r1.provenance, rig_config=r1.rig_config)
+write_recording(out / "recording_v2.mcap", rec)
