@@ -15,4 +15,5 @@ BaselineName = Literal["linear", "inverse-d", "none"]  # compensators that need 
 OnSaturation = Literal["warn", "stop"]  # mbwpipe.compensate: a command beyond the amplifier limit
 Method = Literal["auto", "staged", "joint"]  # mbwpipe.identify
 InitialState = Literal["auto", "zero", "rest", "fit"]  # mbwpipe.identify: the hysteresis state at a record's start
+ArraySplit = Literal["realisation", "period"]  # mbwpipe.ingest: one experiment per realisation, or per period
 Campaign = Literal["single", "compound"]  # mbwpipe.scenario: blind campaigns

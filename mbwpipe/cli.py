@@ -23,7 +23,7 @@ from typer.core import TyperGroup, TyperOption
 
 from . import _threads
 
-from ._choices import BaselineName, Campaign, CompensatorName, InitialState, LoopName, Method, OnSaturation, SolverName
+from ._choices import ArraySplit, BaselineName, Campaign, CompensatorName, InitialState, LoopName, Method, OnSaturation, SolverName
 from ._progress import Reporter
 from ._version import __version__
 from .errors import InputError, MbwpipeError
@@ -224,20 +224,36 @@ def characterize(
 @app.command()
 @_guard("ingest")
 def ingest(
-    files: Annotated[list[Path], typer.Argument(help="Lab exports, one experiment each (.csv, .mat, .npz, .npy).")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Recording to write (.mcap).")],
+    files: Annotated[list[Path] | None, typer.Argument(
+        help="Lab exports, one experiment each (.csv, .mat, .npz, .npy); or none, with --arrays.")] = None,
     rename: Annotated[
-        list[str] | None, typer.Option("--map", help="Rename a column: OLD=NEW (e.g. Ux=u_x, time=t). Repeatable.")
+        list[str] | None, typer.Option("--map", help="Rename a column: OLD=NEW (e.g. Ux=u_x, time=t; u_u1=u_x for "
+                                       "--arrays). Repeatable.")
     ] = None,
     input_unit: Annotated[str, typer.Option("--input-unit", help="Unit of the input columns: V, mV, kV.")
                           ] = "V",
     output_unit: Annotated[str, typer.Option("--output-unit", help="Unit of the output columns: um, nm, mm, m.")
                            ] = "um",
     sample_rate: Annotated[
-        float | None, typer.Option("--sample-rate", help="Sample rate, Hz, for files without a time column.")
+        float | None, typer.Option("--sample-rate", help="Sample rate, Hz, for files without a time column and "
+                                   "for --arrays.")
     ] = None,
     columns: Annotated[
         str | None, typer.Option("--columns", help="Column names of a plain 2-D .npy array, comma separated.")
+    ] = None,
+    arrays: Annotated[
+        list[str] | None, typer.Option("--arrays", metavar="U.npy,Y.npy", help="A pair of periodic multisine arrays "
+                                       "of shape (N samples a period, channel, realisation, period): inputs and "
+                                       "outputs, comma separated. Repeatable; the pairs go into the recording in "
+                                       "the order given. Needs --sample-rate.")
+    ] = None,
+    split: Annotated[ArraySplit, typer.Option("--split", help="What one experiment of --arrays is: realisation (its "
+                                              "periods back to back, N x periods samples) or period (N samples).")
+                     ] = "realisation",
+    period: Annotated[
+        int | None, typer.Option("--period", min=0, help="Samples of one period of every experiment (0: not "
+                                 "periodic). Default: detected from the inputs (--arrays: N).")
     ] = None,
     rrd: Rrd = None,
     quiet: Quiet = False,
@@ -245,20 +261,39 @@ def ingest(
     """Convert lab exports into a recording."""
     from .formats.lab import LabOptions
     from .ingest import ingest as run
+    from .ingest import ingest_arrays
 
+    if files and arrays:
+        raise InputError("give lab files or --arrays pairs, not both")
     mapping = {}
     for item in rename or []:
         old, sep, new = item.partition("=")
         if not sep or not old.strip() or not new.strip():
             raise InputError(f"--map takes OLD=NEW, got {item!r}")
         mapping[old.strip()] = new.strip()
-    _distinct_output(output, *files)
+    pairs = []
+    for item in arrays or []:
+        pair = [x.strip() for x in item.split(",")]
+        if len(pair) != 2 or not all(pair):
+            raise InputError(f"--arrays takes U.npy,Y.npy (two files, comma separated), got {item!r}")
+        pairs.append((Path(pair[0]), Path(pair[1])))
+    _distinct_output(output, *(files or []), *(p for pair in pairs for p in pair))
     opts = LabOptions(rename=mapping, input_unit=input_unit, output_unit=output_unit,
                       sample_rate_hz=sample_rate, columns=_csv(columns))
-    rec = run(files, opts)
+    rec = ingest_arrays(pairs, opts, split=split, period=period) if pairs else run(files or [], opts, period=period)
     _write_with_rrd(output, rrd, rec)
     typer.echo(f"{output}: {len(rec.experiments)} experiments, {rec.n_inputs} inputs x {rec.n_outputs} outputs, "
-               f"{rec.n_samples} samples")
+               f"{rec.n_samples} samples, {_periods_text(rec)}")
+
+
+def _periods_text(rec: Any) -> str:
+    """The periods of a recording's experiments, for a summary line."""
+    found = [e.period_samples for e in rec.experiments if e.period_samples]
+    if not found:
+        return "not periodic"
+    values = ", ".join(str(p) for p in sorted(set(found)))
+    return (f"period{'s' if len(set(found)) > 1 else ''} {values} samples "
+            f"({len(found)} of {len(rec.experiments)} experiments)")
 
 
 @app.command()

@@ -56,7 +56,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
                "figures", "characterize", "ingest", "scenario", "blind", "sweep"),
     "formats, rig and signals": ("formats.*", "rig", "effects", "augmented", "paths", "protocols", "references"),
     "model and numerics": ("model", "_kernels", "_stream", "_jit", "_lsq", "_filters", "_preview", "_scoring",
-                           "_frequency"),
+                           "_frequency", "_periods"),
     "bottom": ("_choices", "_effect_names", "_public", "_version", "errors", "_arrays", "_io", "_progress", "_threads",
                "_backend"),
 }

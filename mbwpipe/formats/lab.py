@@ -17,6 +17,16 @@ Column convention (all three formats)
 
 The number of inputs and outputs comes from the data; the file stem names
 the experiment.
+
+Periodic arrays (:func:`read_periodic_arrays`)
+----------------------------------------------
+A pair of .npy files ``U.npy``, ``Y.npy`` of periodic multisine records,
+each of shape ``(N, channel, realisation, period)``: N samples a period, k
+input (n output) channels, R realisations, P periods (the layout of the
+nonlinearbenchmark.org fine steering mirror data).  No time: the sample
+rate gives it.  Their columns are named ``u_u1..u_uk`` and ``y_y1..y_yn``
+(``rename`` maps them); the pair's name is the stem of ``U.npy`` without a
+leading ``u_``.
 """
 
 from __future__ import annotations
@@ -30,6 +40,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from .._choices import ArraySplit
 from ..errors import FormatError, InputError
 
 FloatArray = NDArray[np.float64]
@@ -93,6 +104,9 @@ class LabExperiment:
         Outputs, µm.
     inputs, outputs : tuple of str
         Names of the k inputs and n outputs.
+    period_samples : int
+        Samples of one period when the file's layout says the record is
+        periodic (:func:`read_periodic_arrays`); 0: the file does not say.
     """
 
     name: str
@@ -101,6 +115,7 @@ class LabExperiment:
     Y: FloatArray
     inputs: tuple[str, ...]
     outputs: tuple[str, ...]
+    period_samples: int = 0
 
 
 def experiment_name(path: Path) -> str:
@@ -337,3 +352,87 @@ def read_lab_file(path: str | os.PathLike[str], opts: LabOptions | None = None) 
     if suffix in (".npz", ".npy"):
         return _read_numpy(p, opts)
     raise FormatError(f"{p}: unknown lab file type {suffix!r} (known: {', '.join(SUFFIXES)})")
+
+
+def _load_array(path: Path) -> NDArray[np.float64]:
+    if not path.is_file():
+        raise FormatError(f"{path}: no such file")
+    if path.suffix.lower() != ".npy":
+        raise FormatError(f"{path}: a periodic array is a .npy file, got {path.suffix!r}")
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as exc:
+        raise FormatError(f"{path}: not a readable NumPy file ({exc})") from None
+    if not isinstance(arr, np.ndarray) or arr.dtype.names or arr.dtype.kind not in "fiu":
+        raise InputError(f"{path}: a periodic array must be a plain numeric array")
+    return np.asarray(arr, dtype=np.float64)
+
+
+def read_periodic_arrays(u_path: str | os.PathLike[str], y_path: str | os.PathLike[str],
+                         opts: LabOptions | None = None, *, split: ArraySplit = "realisation",
+                         ) -> list[LabExperiment]:
+    """Read a pair of periodic multisine arrays (N, channel, realisation, period) into experiments.
+
+    Parameters
+    ----------
+    u_path, y_path : path-like
+        The inputs' and the outputs' ``.npy`` files, shapes (N, k, R, P) and
+        (N, n, R, P), in ``opts.input_unit`` and ``opts.output_unit``.
+    opts : LabOptions
+        Units, renames and the sample rate (required), Hz.
+    split : {"realisation", "period"}
+        ``realisation``: one experiment per realisation, its P periods back
+        to back (N P samples), named ``<name>_r<r>``; ``period``: one per
+        realisation and period (N samples), named ``<name>_r<r>_p<p>`` (r and
+        p from 1).  Either way period_samples = N, and t = q / rate with q the
+        sample's index in its realisation, continuous across the periods.
+
+    Returns
+    -------
+    list of LabExperiment
+        R (or R P) experiments, realisation by realisation.
+
+    Raises
+    ------
+    FormatError
+        A missing or unreadable file, or not a .npy file.
+    InputError
+        Arrays that are not 4-D, U and Y differing in N, R or P, no sample
+        rate, NaN, or a split that is neither.
+    """
+    opts = opts or LabOptions()
+    up, yp = Path(u_path), Path(y_path)
+    if split not in ("realisation", "period"):
+        raise InputError(f"split must be realisation or period, got {split!r}")
+    u, y = _load_array(up), _load_array(yp)
+    for p, arr in ((up, u), (yp, y)):
+        if arr.ndim != 4:
+            raise InputError(f"{p}: a periodic array has shape (N, channel, realisation, period), got {arr.shape}")
+    for axis, what in ((0, "samples a period N"), (2, "realisations R"), (3, "periods P")):
+        if u.shape[axis] != y.shape[axis]:
+            raise InputError(f"{up} {u.shape} and {yp} {y.shape} differ in their {what}")
+    for p, arr in ((up, u), (yp, y)):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            q, c, r, per = (int(i) + 1 for i in np.unravel_index(int(np.argmax(bad)), arr.shape))
+            raise InputError(f"{p}: NaN or infinite value at sample {q}, channel {c}, realisation {r}, period {per} "
+                             "(counting from 1)")
+    if opts.sample_rate_hz is None:
+        raise InputError(f"{up}: periodic arrays have no time; give the sample rate")
+    N, k, R, P = u.shape
+    n = y.shape[1]
+    stem = experiment_name(up)
+    stem = stem[2:] if stem.startswith("u_") and len(stem) > 2 else stem
+    out = []
+    for r in range(R):
+        if split == "realisation":
+            parts = [(f"{stem}_r{r + 1}", 0, np.concatenate(u[:, :, r, :].transpose(2, 0, 1)),
+                      np.concatenate(y[:, :, r, :].transpose(2, 0, 1)))]
+        else:
+            parts = [(f"{stem}_r{r + 1}_p{p + 1}", p * N, u[:, :, r, p], y[:, :, r, p]) for p in range(P)]
+        for name, first, U, Y in parts:
+            cols = {"t": (first + np.arange(U.shape[0], dtype=np.float64)) / opts.sample_rate_hz}
+            cols |= {f"u_u{j + 1}": U[:, j] for j in range(k)} | {f"y_y{i + 1}": Y[:, i] for i in range(n)}
+            e = _columns_from_table(cols, up, opts)
+            out.append(LabExperiment(name, e.t, e.U, e.Y, e.inputs, e.outputs, period_samples=N))
+    return out
