@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 from scipy.io import savemat
+from typer.testing import CliRunner
 
+from mbwpipe.cli import app
 from mbwpipe.errors import FormatError, InputError
 from mbwpipe.formats.lab import LabOptions, read_lab_file
-from mbwpipe.ingest import ingest
+from mbwpipe.formats.recording import read_recording
+from mbwpipe.ingest import ingest, ingest_arrays
 
 N = 2000
 
@@ -153,3 +157,138 @@ def test_repeated_csv_column_is_refused(tmp_path):
     (tmp_path / "dup.csv").write_text("t,u_x,u_x,y_x\n0,1,2,3\n1,2,3,4\n")
     with pytest.raises(InputError, match="'u_x' appears 2 times"):
         read_lab_file(tmp_path / "dup.csv", LabOptions())
+
+
+# --------------------------------------------------------------------------
+# periods: given, detected, and from periodic arrays
+# --------------------------------------------------------------------------
+
+FSM = Path(__file__).parent / "data" / "fsm"
+runner = CliRunner()
+
+
+def cli(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def one_clean_error(res, code, *fragments):
+    assert res.exit_code == code, res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("mbwpipe ingest: error: "), res.stderr
+    for f in fragments:
+        assert f in lines[0], lines[0]
+
+
+def periodic_signals(P=250, periods=8, noise=0.002, seed=0):
+    """A 2-input random-phase multisine of ``periods`` periods of P samples at 1 kHz; outputs a linear mix."""
+    rng = np.random.default_rng(seed)
+    F = np.zeros((P // 2 + 1, 2), complex)
+    F[1:40] = np.exp(2j * np.pi * rng.random((39, 2)))
+    one = np.fft.irfft(F, n=P, axis=0)
+    one *= 50 / one.std(axis=0)
+    U = np.tile(one, (periods, 1))
+    U += noise / np.sqrt(2) * U.std(axis=0) * rng.normal(size=U.shape)
+    t = np.arange(U.shape[0]) / 1e3
+    return t, U, U @ rng.normal(0.1, 0.02, (2, 3))
+
+
+def test_ingest_detects_the_period_of_each_experiment(tmp_path):
+    t, U, Y = periodic_signals(P=250)
+    write_csv(tmp_path / "multisine.csv", t, U, Y)
+    t2, U2, Y2 = signals()
+    write_csv(tmp_path / "sines.csv", t2, U2, Y2)  # 1 and 3 periods of two sines: the first input repeats once
+    rec = ingest([tmp_path / "multisine.csv", tmp_path / "sines.csv"])
+    assert [e.period_samples for e in rec.experiments] == [250, 0]
+    assert rec.provenance["options"]["period_samples"] is None
+
+
+def test_a_given_period_is_every_experiments_and_must_divide_its_length(tmp_path):
+    t, U, Y = periodic_signals(P=250)
+    write_csv(tmp_path / "m.csv", t, U, Y)
+    assert ingest([tmp_path / "m.csv"], period=500).experiments[0].period_samples == 500
+    assert ingest([tmp_path / "m.csv"], period=0).experiments[0].period_samples == 0  # forced: not periodic
+    with pytest.raises(InputError, match="experiment m: 2000 samples are not a whole number of periods of 300"):
+        ingest([tmp_path / "m.csv"], period=300)
+
+
+def test_cli_period_mismatch_is_one_line_exit_2_and_no_file(tmp_path):
+    t, U, Y = periodic_signals(P=250)
+    write_csv(tmp_path / "m.csv", t, U, Y)
+    res = cli("ingest", tmp_path / "m.csv", "--period", 300, "-o", tmp_path / "r.mcap")
+    one_clean_error(res, 2, "m: 2000 samples are not a whole number of periods of 300 samples")
+    assert not (tmp_path / "r.mcap").exists()
+    res = cli("ingest", tmp_path / "m.csv", "-o", tmp_path / "r.mcap")
+    assert res.exit_code == 0 and "period 250 samples (1 of 1 experiments)" in res.stdout
+    res = cli("ingest", tmp_path / "m.csv", "--period", 0, "-o", tmp_path / "r.mcap")
+    assert res.exit_code == 0 and res.stdout.strip().endswith("2000 samples, not periodic")
+    assert read_recording(tmp_path / "r.mcap").experiments[0].period_samples == 0
+
+
+def test_arrays_one_experiment_per_realisation_or_per_period():
+    opts = LabOptions(output_unit="m", sample_rate_hz=6400.0)
+    u, y = np.load(FSM / "u_100mV_train.npy"), np.load(FSM / "y_100mV_train.npy")
+    rec = ingest_arrays([(FSM / "u_100mV_train.npy", FSM / "y_100mV_train.npy")], opts)
+    (e,) = rec.experiments
+    assert (e.name, e.n_samples, e.period_samples, rec.inputs, rec.outputs) == (
+        "100mV_train_r1", 16384, 8192, ("u1", "u2", "u3"), ("y1", "y2", "y3"))
+    np.testing.assert_array_equal(e.U, np.concatenate([u[:, :, 0, 0], u[:, :, 0, 1]]))
+    np.testing.assert_allclose(e.Y, 1e6 * np.concatenate([y[:, :, 0, 0], y[:, :, 0, 1]]))  # m -> µm
+    np.testing.assert_array_equal(e.t, np.arange(16384) / 6400.0)  # continuous across the periods
+    rec = ingest_arrays([(FSM / "u_100mV_train.npy", FSM / "y_100mV_train.npy"),
+                         (FSM / "u_100mV_test.npy", FSM / "y_100mV_test.npy")], opts, split="period")
+    assert [x.name for x in rec.experiments] == ["100mV_train_r1_p1", "100mV_train_r1_p2",
+                                                 "100mV_test_r1_p1", "100mV_test_r1_p2"]
+    assert {x.n_samples for x in rec.experiments} == {x.period_samples for x in rec.experiments} == {8192}
+    p2 = rec.experiments[1]
+    np.testing.assert_array_equal(p2.U, u[:, :, 0, 1])
+    assert p2.t[0] == 8192 / 6400.0  # the realisation's clock
+    assert [f["path"] for f in rec.provenance["files"]][:2] == ["u_100mV_train.npy", "y_100mV_train.npy"]
+    assert rec.provenance["options"]["split"] == "period"
+    renamed = ingest_arrays([(FSM / "u_100mV_test.npy", FSM / "y_100mV_test.npy")],
+                            LabOptions(sample_rate_hz=6400.0, rename={"u_u1": "u_a", "y_y3": "y_c"}))
+    assert renamed.inputs == ("a", "u2", "u3") and renamed.outputs == ("y1", "y2", "c")
+
+
+def test_arrays_of_a_wrong_shape_are_refused(tmp_path):
+    good = np.zeros((64, 3, 2, 2))
+    good[:, 0] = np.sin(np.arange(64) / 3)[:, None, None]
+    cases = {
+        "not 4-D": (np.zeros((64, 3)), good, "shape (N, channel, realisation, period), got (64, 3)"),
+        "N": (good, np.zeros((32, 3, 2, 2)), "differ in their samples a period N"),
+        "R": (good, np.zeros((64, 3, 1, 2)), "differ in their realisations R"),
+        "P": (good, np.zeros((64, 3, 2, 3)), "differ in their periods P"),
+    }
+    np.save(tmp_path / "u_ok.npy", good)
+    np.save(tmp_path / "y_ok.npy", good)
+    for case, (u, y, message) in cases.items():
+        np.save(tmp_path / "u_x.npy", u)
+        np.save(tmp_path / "y_x.npy", y)
+        with pytest.raises(InputError, match=re.escape(message)):
+            ingest_arrays([(tmp_path / "u_x.npy", tmp_path / "y_x.npy")], LabOptions(sample_rate_hz=1e3))
+        # a bad second pair: one line, exit 2, and nothing written for the good first pair either
+        res = cli("ingest", "--arrays", f"{tmp_path / 'u_ok.npy'},{tmp_path / 'y_ok.npy'}", "--arrays",
+                  f"{tmp_path / 'u_x.npy'},{tmp_path / 'y_x.npy'}", "--sample-rate", 1000, "-o", tmp_path / "r.mcap")
+        one_clean_error(res, 2, message)
+        assert not (tmp_path / "r.mcap").exists()
+    with pytest.raises(InputError, match="give the sample rate"):
+        ingest_arrays([(tmp_path / "u_ok.npy", tmp_path / "y_ok.npy")])
+    with pytest.raises(FormatError, match="no such file"):
+        ingest_arrays([(tmp_path / "u_ok.npy", tmp_path / "y_missing.npy")], LabOptions(sample_rate_hz=1e3))
+
+
+def test_cli_arrays_on_the_mirror_subset(tmp_path):
+    res = cli("ingest", "--arrays", f"{FSM / 'u_100mV_train.npy'},{FSM / 'y_100mV_train.npy'}",
+              "--arrays", f"{FSM / 'u_100mV_test.npy'},{FSM / 'y_100mV_test.npy'}",
+              "--sample-rate", 6400, "--output-unit", "m", "-o", tmp_path / "fsm.mcap")
+    assert res.exit_code == 0, res.output
+    assert res.stdout.strip() == (f"{tmp_path / 'fsm.mcap'}: 2 experiments, 3 inputs x 3 outputs, 32768 samples, "
+                                  "period 8192 samples (2 of 2 experiments)")
+    rec = read_recording(tmp_path / "fsm.mcap")
+    assert [e.name for e in rec.experiments] == ["100mV_train_r1", "100mV_test_r1"]
+    assert all(e.excited == ("u1", "u2", "u3") for e in rec.experiments)
+    res = cli("ingest", FSM / "u_100mV_train.npy", "--arrays", f"{FSM / 'u_100mV_train.npy'},x.npy",
+              "-o", tmp_path / "r.mcap")
+    one_clean_error(res, 2, "lab files or --arrays pairs, not both")
+    res = cli("ingest", "--arrays", str(FSM / "u_100mV_train.npy"), "-o", tmp_path / "r.mcap")
+    one_clean_error(res, 2, "--arrays takes U.npy,Y.npy")
