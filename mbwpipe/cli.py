@@ -265,6 +265,8 @@ def ingest(
 
     if files and arrays:
         raise InputError("give lab files or --arrays pairs, not both")
+    if not files and not arrays:
+        raise InputError("no input files given: lab files, or --arrays U.npy,Y.npy pairs")
     mapping = {}
     for item in rename or []:
         old, sep, new = item.partition("=")

@@ -292,3 +292,5 @@ def test_cli_arrays_on_the_mirror_subset(tmp_path):
     one_clean_error(res, 2, "lab files or --arrays pairs, not both")
     res = cli("ingest", "--arrays", str(FSM / "u_100mV_train.npy"), "-o", tmp_path / "r.mcap")
     one_clean_error(res, 2, "--arrays takes U.npy,Y.npy")
+    one_clean_error(cli("ingest", "-o", tmp_path / "r.mcap"), 2, "no input files given: lab files, or --arrays")
+    assert not (tmp_path / "r.mcap").exists()
