@@ -29,6 +29,7 @@ a linear feedforward:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -38,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from ._compensator import COMPENSATORS as COMPENSATORS, LOOPS, SINGULAR_RCOND as SINGULAR_RCOND, CompensateOptions
 from ._compensator import _limits, inverse_gain
 from .errors import InputError
+from .dynamics import DynamicModel
 from .model import BoucWenParams, simulate
 from .streaming import Streaming as Streaming, stream_command
 from ._choices import BaselineName as BaselineName, CompensatorName as CompensatorName, LoopName as LoopName, OnSaturation as OnSaturation  # the command line's names
@@ -151,27 +153,39 @@ def _feedforward(params: BoucWenParams, t: ArrayLike, R: ArrayLike, opts: Compen
         n_sat, n_bad = counts["saturated"], counts["unconverged"]
         iters = counts["iterations"] / max(Ra.shape[0], 1)
     else:
-        if opts.compensator == "inverse-d":
-            P = inverse_gain(params.D, pinv=opts.pinv)
-            info["inverse"] = "D^-1" if n == k and not opts.pinv else "D^+"
-        else:
-            gains = (np.asarray(opts.linear_gain_um_per_v, dtype=float) if opts.linear_gain_um_per_v is not None
-                     else secant_gains(params))
-            m = min(n, k)
-            if gains.size == 1:
-                gains = np.full(m, float(gains[0]))
-            if gains.shape != (m,) or np.any(gains == 0) or not np.all(np.isfinite(gains)):
-                raise InputError(f"need 1 or {m} non-zero linear gains (µm/V)")
-            P = np.zeros((k, n))
-            P[np.arange(m), np.arange(m)] = 1.0 / gains
-            info["gain_um_per_v"] = gains.tolist()
-        U_raw = Ra @ P.T
-        U = np.clip(U_raw, -lim, lim)
-        n_sat = int(np.count_nonzero(np.any(U != U_raw, axis=1)))
+        P = _baseline_gain(params.D, lambda: secant_gains(params), opts, info)
+        U, n_sat = _linear_command(Ra, P, lim)
         Y = simulate(params, U)
         n_bad, iters = 0, 0.0
     return Command(t=t_arr, R=Ra, U=U, Y_model=Y, n_saturated=n_sat, n_unconverged=n_bad,
                    mean_iterations=iters, info=info)
+
+
+def _baseline_gain(D: FloatArray, secant: Any, opts: CompensateOptions, info: dict[str, Any]) -> FloatArray:
+    """The gain matrix P (k x n, V/µm) of a linear baseline; ``secant()`` gives the default gains, ``info`` is
+    completed with what was used."""
+    n, k = D.shape
+    if opts.compensator == "inverse-d":
+        info["inverse"] = "D^-1" if n == k and not opts.pinv else "D^+"
+        return inverse_gain(D, pinv=opts.pinv)
+    gains = (np.asarray(opts.linear_gain_um_per_v, dtype=float) if opts.linear_gain_um_per_v is not None
+             else secant())
+    m = min(n, k)
+    if gains.size == 1:
+        gains = np.full(m, float(gains[0]))
+    if gains.shape != (m,) or np.any(gains == 0) or not np.all(np.isfinite(gains)):
+        raise InputError(f"need 1 or {m} non-zero linear gains (µm/V)")
+    P = np.zeros((k, n))
+    P[np.arange(m), np.arange(m)] = 1.0 / gains
+    info["gain_um_per_v"] = gains.tolist()
+    return P
+
+
+def _linear_command(R: FloatArray, P: FloatArray, lim: FloatArray) -> tuple[FloatArray, int]:
+    """``U = P r`` per sample, clamped to the limits, and the number of samples clamped."""
+    U_raw = R @ P.T
+    U = np.clip(U_raw, -lim, lim)
+    return U, int(np.count_nonzero(np.any(U != U_raw, axis=1)))
 
 
 def _feedforward_augmented(params: BoucWenParams, t: FloatArray, R: FloatArray, opts: CompensateOptions) -> Command:
@@ -194,6 +208,127 @@ def _feedforward_augmented(params: BoucWenParams, t: FloatArray, R: FloatArray, 
             "n_bandwidth_saturated": counts["bandwidth"]}
     return Command(t=t, R=R, U=U, Y_model=Y, n_saturated=counts["saturated"], n_unconverged=counts["unconverged"],
                    mean_iterations=counts["iterations"] / max(R.shape[0], 1), info=info)
+
+
+#: Why a feedback model is refused (one line, the command line's message).
+FEEDBACK_REFUSAL = ("a feedback model: the hysteresis sits inside the dynamics' loop, which this version cannot "
+                    "invert; a cascade model of the device can be compensated")
+
+
+def dynamic_refusal(model: DynamicModel, what: str = "compensate") -> str | None:
+    """Why ``what`` cannot compensate ``model`` (one line), or None when it can.
+
+    Parameters
+    ----------
+    model : DynamicModel
+        The model.
+    what : str
+        The stage or option, for the message.
+
+    Returns
+    -------
+    str or None
+    """
+    if model.structure == "feedback":
+        return FEEDBACK_REFUSAL
+    if model.structure == "static":
+        return None
+    if np.any(model.D_u) or np.any(model.B_u):
+        return ("a cascade model whose voltages also drive the dynamics directly (B_u or D_u not 0): "
+                f"{what} cannot invert it yet")
+    if model.D_zu.shape[0] != model.D_zu.shape[1] or not np.array_equal(model.D_zu, np.eye(model.n_inputs)):
+        return f"a cascade model whose hysteresis is not driven by the voltages themselves (D_zu not I): {what} " \
+               "cannot invert it yet"
+    return None
+
+
+def feedforward_dynamic(model: DynamicModel, t: ArrayLike, R: ArrayLike,
+                        options: CompensateOptions | None = None) -> Command:
+    """Commands ``U`` (N, k) V that make a model with dynamics follow ``R`` (N, n) µm.
+
+    A **cascade** ``y = G(q) w``, ``w = D_h u - h(u)`` is inverted from the output: first the dynamics, by
+    stable inversion with the whole reference as preview (:mod:`mbwpipe._stable_inverse`: ``w`` minimises
+    ``sum |G w - r|^2 + lam |w|^2`` from rest, which handles zeros outside the unit circle and near -1 and a
+    singular ``D_w``; least squares on the outputs where there are more outputs than hysteresis channels),
+    then the hysteresis by the inverse-multiplicative compensator of Eq. 17-18 (:func:`feedforward` with the
+    hysteresis as the model and ``w`` as its reference).  The baselines ``linear`` and ``inverse-d`` are the
+    static gains of the whole model: its secant gain on the ±200 V loop at 0.4 Hz, or ``(G(1) D_h)^-1``.
+    A static model (order 0) is :func:`feedforward` of its hysteresis.
+
+    Parameters
+    ----------
+    model : DynamicModel
+        The model (:attr:`mbwpipe.formats.params.ParamsFile.model`).
+    t : array_like, shape (N,)
+        Times, s: uniform at the model's sample time.
+    R : array_like, shape (N, n)
+        The reference, µm.
+    options : CompensateOptions, optional
+        Compensator (``bouc-wen``, ``linear``, ``inverse-d``) and settings.
+
+    Returns
+    -------
+    Command
+        ``Y_model`` is :func:`mbwpipe.dynamics.simulate_dynamic` of the commands, from rest.
+
+    Raises
+    ------
+    InputError
+        A feedback model, a cascade this version cannot invert (:func:`dynamic_refusal`), the ``augmented``
+        compensator, a reference not on the model's time grid, and what :func:`feedforward` refuses.
+    """
+    from ._stable_inverse import preview_needed, stable_inverse, tracker
+    from .dynamics import simulate_dynamic
+    from .references import model_strokes
+
+    opts = options or CompensateOptions()
+    if model.structure == "static":
+        return feedforward(model.hysteresis, t, R, opts)
+    refusal = dynamic_refusal(model)
+    if refusal:
+        raise InputError(refusal)
+    if opts.compensator == "augmented":
+        raise InputError("the augmented compensator is for static models with diagnosed effects; a model with "
+                         "dynamics is compensated by bouc-wen (its hysteresis and its dynamics inverted)")
+    t_arr = np.ascontiguousarray(t, dtype=np.float64).reshape(-1)
+    Ra = np.ascontiguousarray(R, dtype=np.float64)
+    n, k = model.n_outputs, model.n_inputs
+    if Ra.ndim != 2 or Ra.shape[1] != n or Ra.shape[0] != t_arr.size or t_arr.size < 2:
+        raise InputError(f"the reference must be (N, {n}) µm for outputs {list(model.outputs)} with N >= 2 times")
+    if not (np.all(np.isfinite(Ra)) and np.all(np.isfinite(t_arr))):
+        raise InputError("the reference has non-finite values")
+    ts = model.sample_time_s
+    if not np.allclose(np.diff(t_arr), ts, rtol=1e-6, atol=0.0):
+        raise InputError(f"the reference is not sampled at the model's rate ({1.0 / ts:g} Hz, uniform): the "
+                         "dynamics are discrete in time; resample the reference")
+    lim = _limits(opts, k)
+    info: dict[str, Any] = {"compensator": opts.compensator, "limit_v": lim.tolist(), "structure": model.structure,
+                            "order": model.order, "sample_time_s": ts}
+    hyst = model.hysteresis
+    if opts.compensator == "bouc-wen":
+        track = tracker(model.A, model.B_w, model.C, model.D_w)
+        W = stable_inverse(track, Ra)
+        inner = feedforward(hyst, t_arr, W, opts)
+        U = inner.U
+        info |= {"loop": opts.loop, "tol_v": opts.tol_v, "inverse": inner.info["inverse"],
+                 "dynamics_inverse": "stable inversion, linear-quadratic tracker over the whole reference",
+                 "preview_samples": int(Ra.shape[0]), "preview_needed_samples": preview_needed(track),
+                 "regularisation": track.lam}
+        n_sat, n_bad, iters = inner.n_saturated, inner.n_unconverged, inner.mean_iterations
+    else:
+        from ._stable_inverse import dc_gain
+
+        gain = dc_gain(model.A, model.B_w, model.C, model.D_w) @ hyst.D
+        P = _baseline_gain(gain, lambda: model_strokes(model)[:min(n, k)] / 400.0, opts, info)
+        U, n_sat = _linear_command(Ra, P, lim)
+        n_bad, iters = 0, 0.0
+    Y = simulate_dynamic(model, U)
+    cmd = Command(t=t_arr, R=Ra, U=U, Y_model=Y, n_saturated=n_sat, n_unconverged=n_bad, mean_iterations=iters,
+                  info=info)
+    if opts.stop_on_saturation and cmd.n_saturated:
+        raise InputError(f"the reference needs more than the amplifier limits on {cmd.n_saturated} samples; "
+                         "lower it or let the commands be clamped at the limits")
+    return cmd
 
 
 def loop_closure_cost(params: BoucWenParams, t: ArrayLike, R: ArrayLike, options: CompensateOptions) -> dict[str, float]:
@@ -275,37 +410,106 @@ def run_log(
         A rig whose input or output names differ from the model's, or a
         reference :func:`feedforward` refuses.
     """
+    runs = [(options.compensator, options)]
+    if baseline and baseline != options.compensator:
+        runs.append((baseline, CompensateOptions(**{**options.__dict__, "compensator": baseline, "effects": ()})))
+
+    def compute(ref: Any, opts: CompensateOptions) -> tuple[Command, dict[str, Any]]:
+        closure = (loop_closure_cost(params, ref.t, ref.R, options)
+                   if opts is options and options.compensator in ("bouc-wen", "augmented") else {})
+        return feedforward(params, ref.t, ref.R, opts), ({"loop_closure": closure} if closure else {})
+
+    return _drive(params.inputs, params.outputs, references, rig, runs, compute, seed=seed, provenance=provenance)
+
+
+def run_log_dynamic(
+    model: DynamicModel,
+    references: list[Any],
+    rig: Any,
+    options: CompensateOptions,
+    *,
+    baseline: str | None = "linear",
+    seed: int | None = None,
+    provenance: dict[str, Any] | None = None,
+) -> Any:
+    """Drive a simulated rig with the compensator of a model with dynamics (:func:`feedforward_dynamic`).
+
+    As :func:`run_log`; the rig may simulate another plant than the model (a compensator runs on any rig with
+    the model's names), but its sample rate must be the model's.
+
+    Parameters
+    ----------
+    model : DynamicModel
+        The model.
+    references : list of Reference
+        The references, at the model's sample rate.
+    rig : RigConfig
+        The simulated rig to drive.
+    options : CompensateOptions
+        The compensator.
+    baseline : str, optional
+        A second compensator to run for comparison; None: none.
+    seed : int, optional
+        Seed of the rig's randomness; default the rig file's.
+    provenance : dict, optional
+        Stored in the run log.
+
+    Returns
+    -------
+    Recording
+
+    Raises
+    ------
+    InputError
+        A rig of other names or another sample rate, or what :func:`feedforward_dynamic` refuses.
+    """
+    refusal = dynamic_refusal(model)
+    if refusal:
+        raise InputError(refusal)
+    if model.order and not math.isclose(float(rig.sample_rate_hz) * model.sample_time_s, 1.0, rel_tol=1e-9):
+        raise InputError(f"the rig samples at {float(rig.sample_rate_hz):g} Hz, the model's dynamics at "
+                         f"{1.0 / model.sample_time_s:g} Hz: the commands would be played at another rate")
+    runs = [(options.compensator, options)]
+    if baseline and baseline != options.compensator:
+        runs.append((baseline, CompensateOptions(**{**options.__dict__, "compensator": baseline, "effects": ()})))
+
+    def compute(ref: Any, opts: CompensateOptions) -> tuple[Command, dict[str, Any]]:
+        return feedforward_dynamic(model, ref.t, ref.R, opts), {}
+
+    return _drive(model.inputs, model.outputs, references, rig, runs, compute, seed=seed, provenance=provenance)
+
+
+def _drive(inputs: tuple[str, ...], outputs: tuple[str, ...], references: list[Any], rig: Any,
+           runs: list[tuple[str, CompensateOptions]], compute: Any, *, seed: int | None,
+           provenance: dict[str, Any] | None) -> Any:
+    """The run log of :func:`run_log` and :func:`run_log_dynamic`: each reference and run on the rig.
+
+    ``compute(ref, opts)`` gives the :class:`Command` and what to add to its experiment's ``info``."""
     from .characterize import experiment_rng
     from .formats.recording import Experiment, Recording
     from .rig import SimulatedRig
 
     plant = SimulatedRig(rig)
-    if plant.outputs != params.outputs or plant.inputs != params.inputs:
+    if plant.outputs != outputs or plant.inputs != inputs:
         raise InputError(
             f"the rig has inputs {list(plant.inputs)} / outputs {list(plant.outputs)}, the parameters "
-            f"{list(params.inputs)} / {list(params.outputs)}"
+            f"{list(inputs)} / {list(outputs)}"
         )
     seed = rig.seed if seed is None else int(seed)
-    runs = [(options.compensator, options)]
-    if baseline and baseline != options.compensator:
-        runs.append((baseline, CompensateOptions(**{**options.__dict__, "compensator": baseline, "effects": ()})))
+    chosen = runs[0][0]
     exps = []
     for ref in references:
-        closure = (loop_closure_cost(params, ref.t, ref.R, options)
-                   if options.compensator in ("bouc-wen", "augmented") else {})
         for label, opts in runs:
-            cmd = feedforward(params, ref.t, ref.R, opts)
-            name = ref.name if label == options.compensator else f"{ref.name}.{label}"
+            cmd, extra = compute(ref, opts)
+            name = ref.name if label == chosen else f"{ref.name}.{label}"
             measured = plant.run(cmd.t, cmd.U, rng=experiment_rng(seed, name))
             info = cmd.info | {"reference": ref.name, "description": ref.description,
                                "n_saturated": cmd.n_saturated, "n_unconverged": cmd.n_unconverged,
-                               "mean_iterations": cmd.mean_iterations}
-            if label == options.compensator and closure:
-                info["loop_closure"] = closure
-            moved = tuple(x for x, ptp in zip(params.inputs, np.ptp(cmd.U, axis=0)) if ptp > 0)
+                               "mean_iterations": cmd.mean_iterations} | extra
+            moved = tuple(x for x, ptp in zip(inputs, np.ptp(cmd.U, axis=0)) if ptp > 0)
             exps.append(Experiment(name, cmd.t, measured.U, measured.Y, excited=moved, kind="run", info=info,
                                    R=cmd.R))
-    return Recording(params.inputs, params.outputs, tuple(exps), source="simulated", seed=seed,
+    return Recording(inputs, outputs, tuple(exps), source="simulated", seed=seed,
                      provenance=provenance or {}, rig_config=rig.text)
 
 

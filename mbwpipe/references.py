@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from .dynamics import DynamicModel, simulate_dynamic
 from .errors import InputError
 from .model import BoucWenParams, simulate
 from .protocols import sine, triangle
@@ -69,13 +70,13 @@ def _time(duration_s: float, rate_hz: float) -> FloatArray:
     return np.arange(int(round(duration_s * rate_hz)) + 1, dtype=np.float64) / rate_hz
 
 
-def model_strokes(params: BoucWenParams, *, amplitude_v: float = 200.0) -> FloatArray:
+def model_strokes(params: BoucWenParams | DynamicModel, *, amplitude_v: float = 200.0) -> FloatArray:
     """Peak-to-peak of each output i, µm, on the model's ±amplitude 0.4 Hz loop of input min(i, k-1).
 
     Parameters
     ----------
-    params : BoucWenParams
-        The model.
+    params : BoucWenParams or DynamicModel
+        The model (one with dynamics is simulated at its own sample time, from rest).
     amplitude_v : float
         Peak voltage of the loop, V.
 
@@ -84,17 +85,19 @@ def model_strokes(params: BoucWenParams, *, amplitude_v: float = 200.0) -> Float
     ndarray, shape (n,)
         The strokes, µm.
     """
-    t = _time(2.5, 1000.0)
+    dynamic = isinstance(params, DynamicModel) and params.order > 0
+    t = _time(2.5, 1.0 / params.sample_time_s if dynamic else 1000.0)
     out = np.zeros(params.n_outputs)
     for i in range(params.n_outputs):
         j = min(i, params.n_inputs - 1)
         U = np.zeros((t.size, params.n_inputs))
         U[:, j] = triangle(t, amplitude=amplitude_v, frequency_hz=0.4)
-        out[i] = float(np.ptp(simulate(params, U)[:, i]))
+        Y = (simulate_dynamic(params, U) if isinstance(params, DynamicModel) else simulate(params, U))
+        out[i] = float(np.ptp(Y[:, i]))
     return out
 
 
-def triangle_amplitudes(params: BoucWenParams) -> FloatArray:
+def triangle_amplitudes(params: BoucWenParams | DynamicModel) -> FloatArray:
     """Amplitude per output, µm: the paper's where the outputs are x, y, z, else 20/55 of the stroke.
 
     Parameters
@@ -112,7 +115,7 @@ def triangle_amplitudes(params: BoucWenParams) -> FloatArray:
     return 20.0 / 55.0 * model_strokes(params)
 
 
-def triangles(params: BoucWenParams, *, rate_hz: float = 1e4, amplitudes_um: FloatArray | None = None,
+def triangles(params: BoucWenParams | DynamicModel, *, rate_hz: float = 1e4, amplitudes_um: FloatArray | None = None,
               frequency_hz: float = 0.4, periods: int = 3) -> list[Reference]:
     """One triangle reference per output axis, the others at 0 µm (Fig. 9).
 
@@ -144,7 +147,7 @@ def triangles(params: BoucWenParams, *, rate_hz: float = 1e4, amplitudes_um: Flo
     return out
 
 
-def lissajous(params: BoucWenParams, *, rate_hz: float = 1e4, amplitude_um: float = 20.0) -> Reference:
+def lissajous(params: BoucWenParams | DynamicModel, *, rate_hz: float = 1e4, amplitude_um: float = 20.0) -> Reference:
     """The paper's Lissajous scan (Fig. 10) on the first two outputs.
 
     Parameters
@@ -169,7 +172,7 @@ def lissajous(params: BoucWenParams, *, rate_hz: float = 1e4, amplitude_um: floa
     return Reference("lissajous", t, R, f"Lissajous {amplitude_um:g} µm at 0.4 / 0.3 Hz")
 
 
-def fast(params: BoucWenParams, *, rate_hz: float = 1e4, duration_s: float = FAST_DURATION_S) -> list[Reference]:
+def fast(params: BoucWenParams | DynamicModel, *, rate_hz: float = 1e4, duration_s: float = FAST_DURATION_S) -> list[Reference]:
     """The scan-rate references: a 100/75 Hz Lissajous and a 25 Hz raster line (see the module's docstring).
 
     Parameters
@@ -209,7 +212,7 @@ def fast(params: BoucWenParams, *, rate_hz: float = 1e4, duration_s: float = FAS
     return [liss, raster]
 
 
-def builtin(name: str, params: BoucWenParams, *, rate_hz: float = 1e4) -> list[Reference]:
+def builtin(name: str, params: BoucWenParams | DynamicModel, *, rate_hz: float = 1e4) -> list[Reference]:
     """A built-in reference set: ``triangles``, ``lissajous``, ``paper`` (both) or ``fast``.
 
     Parameters
@@ -241,15 +244,15 @@ def builtin(name: str, params: BoucWenParams, *, rate_hz: float = 1e4) -> list[R
     raise InputError(f"unknown reference {name!r}: give a CSV file or one of {', '.join(BUILTIN)}")
 
 
-def resolve(items: Sequence[str], params: BoucWenParams, *, rate_hz: float) -> list[Reference]:
+def resolve(items: Sequence[str], params: BoucWenParams | DynamicModel, *, rate_hz: float) -> list[Reference]:
     """References from names of built-in sets (:data:`BUILTIN`) and reference CSV files, in order.
 
     Parameters
     ----------
     items : sequence of str
         Each a built-in name or the path of a reference CSV (:mod:`mbwpipe.formats.reference`).
-    params : BoucWenParams
-        The model (outputs, and strokes for the built-in amplitudes).
+    params : BoucWenParams or DynamicModel
+        The model (outputs, and strokes for the built-in amplitudes: :func:`model_strokes`).
     rate_hz : float
         Sample rate of the built-in references, Hz.
 
