@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -366,7 +367,8 @@ def compensate(
 ) -> None:
     """Feedforward-compensate a reference with the identified model; run it on a rig or export the commands."""
     from ._io import file_provenance
-    from .compensate import CompensateOptions, classical_if_no_effects, command_recording, feedforward, run_log
+    from .compensate import (CompensateOptions, classical_if_no_effects, command_recording, dynamic_refusal,
+                             feedforward, feedforward_dynamic, run_log, run_log_dynamic)
     from .formats.params import read_params_file
     from .formats.recording import write_recording
     from .formats.reference import write_command_csv
@@ -385,9 +387,20 @@ def compensate(
     items = reference or ["paper"]
     _distinct_output(target, params_file, *(Path(r) for r in items if r not in BUILTIN))
     doc = read_params_file(params_file)
-    params = doc.static_params(params_file, "compensate")
+    model = doc.model
+    refusal = dynamic_refusal(model)
+    if refusal:
+        raise InputError(f"{params_file}: {refusal}")
+    dynamic = model.order > 0
+    params = doc.params  # the hysteresis of a model with dynamics: its names are the model's only when static
     config = load_rig(rig) if export is None else None
-    refs = resolve(items, params, rate_hz=config.sample_rate_hz if config is not None else DEFAULT_SAMPLE_RATE_HZ)
+    if dynamic and config is not None and not math.isclose(config.sample_rate_hz * model.sample_time_s, 1.0,
+                                                            rel_tol=1e-9):
+        raise InputError(f"rig {config.name} samples at {config.sample_rate_hz:g} Hz, the model's dynamics at "
+                         f"{1.0 / model.sample_time_s:g} Hz: the commands would be played at another rate")
+    rate = (config.sample_rate_hz if config is not None else
+            1.0 / model.sample_time_s if dynamic else DEFAULT_SAMPLE_RATE_HZ)
+    refs = resolve(items, model if dynamic else params, rate_hz=rate)
     gains = None if gain is None else tuple(float(g) for g in _csv(gain) or ())
     lim: float | tuple[float, ...] = (limit if limit is not None else
                                       (tuple(config.limit_v) if config is not None else DEFAULT_LIMIT_V))
@@ -403,22 +416,24 @@ def compensate(
     if export is not None:
         if len(refs) != 1:
             raise InputError(f"--export takes one reference, got {len(refs)} ({', '.join(r.name for r in refs)})")
-        cmd = feedforward(params, refs[0].t, refs[0].R, opts)
+        cmd = (feedforward_dynamic(model, refs[0].t, refs[0].R, opts) if dynamic else
+               feedforward(params, refs[0].t, refs[0].R, opts))
         if export.suffix.lower() == ".mcap":
-            write_recording(export, command_recording(params, refs[0].name, cmd, provenance))
+            write_recording(export, command_recording(model, refs[0].name, cmd, provenance))
         else:
-            write_command_csv(export, cmd.t, cmd.U, params.inputs)
+            write_command_csv(export, cmd.t, cmd.U, model.inputs)
         bw = int(cmd.info.get("n_bandwidth_saturated", 0))
         sat = (f", {cmd.n_saturated} samples clamped to the limits" + (
             f" ({bw} of them because the reference asks for more bandwidth than the amplifiers give within "
             "their limits)" if bw else "")) if cmd.n_saturated else ""
-        typer.echo(f"{export}: {cmd.U.shape[0]} commands for inputs {', '.join(params.inputs)}{sat}")
+        typer.echo(f"{export}: {cmd.U.shape[0]} commands for inputs {', '.join(model.inputs)}{sat}")
         return
     assert config is not None and output is not None
     with Reporter(quiet=quiet) as say:
         say(f"{len(refs)} references on rig {config.name}, compensator {comp}, baseline {baseline}")
-        run = run_log(params, refs, config, opts, baseline=None if baseline == "none" else baseline, seed=seed,
-                      provenance=provenance | {"rig": config.name})
+        drive = functools.partial(run_log_dynamic, model) if dynamic else functools.partial(run_log, params)
+        run = drive(refs, config, opts, baseline=None if baseline == "none" else baseline, seed=seed,
+                    provenance=provenance | {"rig": config.name})
         _write_with_rrd(output, rrd, run, progress=say)
     n_sat = sum(int(e.info.get("n_saturated", 0)) for e in run.experiments)
     n_bw = sum(int(e.info.get("n_bandwidth_saturated", 0)) for e in run.experiments)
@@ -431,7 +446,7 @@ def _export_c(params_file: Path, directory: Path, *, compensator: str, loop: str
     """``compensate --export-c``: the streaming compensator of a parameter file as C99 source."""
     from ._io import file_provenance
     from ._compensator import _limits
-    from .compensate import CompensateOptions, classical_if_no_effects
+    from .compensate import CompensateOptions, classical_if_no_effects, dynamic_refusal
     from .formats.csource import write_c
     from .formats.params import read_params_file
     from .formats.rig import DEFAULT_LIMIT_V, DEFAULT_SAMPLE_RATE_HZ
@@ -444,6 +459,12 @@ def _export_c(params_file: Path, directory: Path, *, compensator: str, loop: str
     if directory.exists() and not directory.is_dir():
         raise InputError(f"--export-c needs a directory; {directory} is a file")
     doc = read_params_file(params_file)
+    if doc.dynamics is not None:
+        refusal = dynamic_refusal(doc.dynamics, "--export-c") or (
+            f"a {doc.dynamics.structure} model of order {doc.dynamics.order}: its compensator inverts the dynamics "
+            "over the whole reference and is not exported as C by this version; --export CMD.csv writes its "
+            "commands for a given reference")
+        raise InputError(f"{params_file}: {refusal}")
     comp, note = classical_if_no_effects(compensator, doc.effects, doc.provenance.get("stage"))
     if note:
         typer.echo(f"mbwpipe compensate: note: {params_file.name} {note}", err=True)

@@ -539,12 +539,13 @@ def classical_if_no_effects(compensator: str, effects: tuple[dict[str, Any], ...
     return compensator, None
 
 
-def command_recording(params: BoucWenParams, name: str, cmd: Command, provenance: dict[str, Any]) -> Any:
+def command_recording(params: BoucWenParams | DynamicModel, name: str, cmd: Command, provenance: dict[str, Any]
+                      ) -> Any:
     """Commands computed for a real rig as a recording (source ``command``; its ``Y`` is the model's prediction).
 
     Parameters
     ----------
-    params : BoucWenParams
+    params : BoucWenParams or DynamicModel
         The model the commands were computed with (names of inputs and outputs).
     name : str
         The reference's name (the experiment's name).
