@@ -67,7 +67,6 @@ def cascade(nmp: bool = True, **change) -> DynamicModel:
 
 def feedback() -> DynamicModel:
     A, B, C, D = plant(False)
-    m = A.shape[0]
     return DynamicModel(hysteresis=HYST, A=A, B_u=B, B_w=0.1 * B, C=C, D_u=np.zeros((3, 3)), D_w=D,
                         C_z=0.01 * C, D_zu=np.zeros((3, 3)), sample_time_s=1 / FS, inputs=NAMES, outputs=NAMES)
 

@@ -46,6 +46,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "mbwpipe"
 #:   documents and import no stage (:data:`RENDERERS`);
 #: - ``augmented`` (the core plus the rig's effects) sits with ``effects`` and ``formats.rig``, which it
 #:   builds on; ``paths``, ``protocols`` and ``references`` are the signals;
+#: - ``_stable_inverse`` (the stable inversion of the linear dynamics, for the compensator of a cascade model)
+#:   is numerics beside ``_preview``, the inversion of the diagnosed modes;
 #: - ``_scoring`` (the blind check's score, from its trials) is numerics, so that the blind-check file can
 #:   re-score an older version's trials without a stage;
 #: - ``_io`` (atomic writes, JSON, hashes) and ``_backend`` (where a campaign's tasks run) are at the bottom:
@@ -55,8 +57,8 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "stages": ("identify", "compensate", "_compensator", "streaming", "evaluate", "diagnose.*", "view", "reports",
                "figures", "characterize", "ingest", "scenario", "blind", "sweep"),
     "formats, rig and signals": ("formats.*", "rig", "effects", "augmented", "paths", "protocols", "references"),
-    "model and numerics": ("model", "dynamics", "_kernels", "_stream", "_jit", "_lsq", "_filters", "_preview", "_scoring",
-                           "_frequency"),
+    "model and numerics": ("model", "dynamics", "_kernels", "_stream", "_jit", "_lsq", "_filters", "_preview",
+                           "_stable_inverse", "_scoring", "_frequency"),
     "bottom": ("_choices", "_effect_names", "_public", "_version", "errors", "_arrays", "_io", "_progress", "_threads",
                "_backend"),
 }
