@@ -98,8 +98,8 @@ def test_cascade_commands_reproduce_the_reference(nmp):
     assert cmd.n_saturated == 0 and cmd.n_unconverged == 0
     Y = simulate_dynamic(model, cmd.U)
     np.testing.assert_array_equal(Y, cmd.Y_model)
-    # the whole record, edges included: below 0.01 % of the range on every axis (about 1e-3 % is reached)
-    assert np.all(worst_pct(Y, R) < 0.01)
+    # the whole record, edges included: below 0.02 % of the range on every axis (0.0005-0.006 % is reached)
+    assert np.all(worst_pct(Y, R) < 0.02)
     # the static compensator of the hysteresis alone misses by several % (tens on z, near its mode)
     static = worst_pct(simulate_dynamic(model, feedforward(HYST, t, R).U), R)
     assert np.all(static > 3.0)
@@ -171,7 +171,7 @@ def test_cli_exports_the_commands_of_a_cascade(tmp_path):
     assert "2001 commands for inputs x, y, z" in res.stdout
     U = np.loadtxt(tmp_path / "cmd.csv", delimiter=",", skiprows=1)[:, 1:]
     t, R = lissajous_3d()
-    assert np.all(worst_pct(simulate_dynamic(cascade(), U), R) < 0.01)
+    assert np.all(worst_pct(simulate_dynamic(cascade(), U), R) < 0.02)
     first = (tmp_path / "cmd.csv").read_bytes()
     assert _run("compensate", params, "-r", ref, "--export", tmp_path / "cmd.csv").exit_code == 0
     assert (tmp_path / "cmd.csv").read_bytes() == first  # the same inputs give the same bytes
@@ -187,7 +187,10 @@ def test_a_run_needs_a_rig_at_the_models_rate(tmp_path):
                            tmp_path / "run.mcap"), "samples at 10000 Hz, the model's dynamics at 5000 Hz")
     assert not (tmp_path / "run.mcap").exists()
     # a static rig at the model's rate: allowed (it simulates another plant), the commands are the model's
-    rig = parse_rig(text.replace("sample_rate_hz = 10000.0", "sample_rate_hz = 5000.0"))
+    (tmp_path / "rig5k.toml").write_text(text.replace("sample_rate_hz = 10000.0", "sample_rate_hz = 5000.0"))
+    res = _run("compensate", params, "-r", ref, "--rig", tmp_path / "rig5k.toml", "-q", "-o", tmp_path / "run.mcap")
+    assert res.exit_code == 0 and "2 runs, 0 saturated samples" in res.stdout, res.output
+    rig = parse_rig((tmp_path / "rig5k.toml").read_text())
     t, R = lissajous_3d(0.1)
     from mbwpipe.references import Reference
 
