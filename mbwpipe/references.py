@@ -85,8 +85,8 @@ def model_strokes(params: BoucWenParams | DynamicModel, *, amplitude_v: float = 
     ndarray, shape (n,)
         The strokes, µm.
     """
-    dynamic = isinstance(params, DynamicModel) and params.order > 0
-    t = _time(2.5, 1.0 / params.sample_time_s if dynamic else 1000.0)
+    rate_hz = 1.0 / params.sample_time_s if isinstance(params, DynamicModel) and params.order else 1000.0
+    t = _time(2.5, rate_hz)
     out = np.zeros(params.n_outputs)
     for i in range(params.n_outputs):
         j = min(i, params.n_inputs - 1)
