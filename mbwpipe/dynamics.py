@@ -24,7 +24,8 @@ between samples, as the static model's state does between input samples (:mod:`m
   the amplitude grows: resonances move down, the low-frequency gain rises.
 
 There is no algebraic loop: ``z[q]`` depends on ``x[q]`` and ``u[q]`` only.  The unit of ``z`` is V for a
-cascade; for feedback it is the unit the identification gave it ("V-equivalent"); ``w`` is in µm.
+cascade; for feedback it is the unit the identification gave it (µm when ``z`` is the linear part's output);
+``w`` is in the unit ``B_w`` and ``D_w`` take (V-equivalent when it acts as an extra input voltage).
 """
 
 from __future__ import annotations
@@ -265,8 +266,8 @@ class State:
 
 
 @njit(**_NJIT)
-def _lfr_kernel(A, Bu, Bw, C, Du, Dw, Cz, Dzu, Dh, Ah, Bh, Gh, U, x, h, zp, prev, Y):  # pragma: no cover
-    """Walk the samples of ``U``: write ``Y`` (N, n).  ``x`` (m,) ends at sample N, ``h`` (n_w,) and ``zp``
+def _lfr_kernel(A, Bu, Bw, C, Du, Dw, Cz, Dzu, Dh, Ah, Bh, Gh, U, x, h, zp, prev, Y, W):  # pragma: no cover
+    """Walk the samples of ``U``: write ``Y`` (N, n) and, if it has N rows, ``W`` (N, n_w) the hysteresis output.  ``x`` (m,) ends at sample N, ``h`` (n_w,) and ``zp``
     (n_z,) at sample N - 1; with ``prev`` the first sample's step of ``h`` goes from ``zp``.  Returns 0, or 1
     (non-finite), 2 (a step too large to integrate)."""
     N, k = U.shape
@@ -309,6 +310,8 @@ def _lfr_kernel(A, Bu, Bw, C, Du, Dw, Cz, Dzu, Dh, Ah, Bh, Gh, U, x, h, zp, prev
             for j in range(nz):
                 acc += Dh[i, j] * z[j]
             w[i] = acc
+            if W.shape[0] == N:
+                W[q, i] = acc
         for i in range(n):
             acc = 0.0
             for j in range(m):
@@ -358,7 +361,7 @@ def _start(model: DynamicModel, state: State | None) -> tuple[FloatArray, FloatA
 
 
 def simulate_dynamic(model: DynamicModel, U: ArrayLike, *, state: State | None = None,
-                     return_state: bool = False) -> Any:
+                     return_state: bool = False, hysteresis_output: FloatArray | None = None) -> Any:
     """The outputs ``Y`` (N, n) in µm of the model for the inputs ``U`` (N, k) in V (module docstring).
 
     Parameters
@@ -372,6 +375,8 @@ def simulate_dynamic(model: DynamicModel, U: ArrayLike, *, state: State | None =
     return_state : bool, optional
         Also return the state after the last sample: the start of a continuation (``x`` at sample N, ``h``
         and ``z`` at sample N - 1, so that the continuation's first step of ``h`` goes on from there).
+    hysteresis_output : ndarray, shape (N, n_w), optional
+        A writable C-contiguous float64 array that receives the hysteresis output ``w`` of each sample.
 
     Returns
     -------
@@ -398,8 +403,13 @@ def simulate_dynamic(model: DynamicModel, U: ArrayLike, *, state: State | None =
     zp = np.zeros(model.hysteresis.n_inputs) if z is None else z
     Y = np.empty((Ua.shape[0], model.n_outputs))
     hp = model.hysteresis
+    W = np.empty((0, hp.n_outputs)) if hysteresis_output is None else hysteresis_output
+    if W.shape[0] and (W.shape != (Ua.shape[0], hp.n_outputs) or W.dtype != np.float64
+                       or not W.flags.c_contiguous or not W.flags.writeable):
+        raise InputError(f"hysteresis_output must be a writable C-contiguous float64 array of shape "
+                         f"{(Ua.shape[0], hp.n_outputs)}")
     status = _lfr_kernel(model.A, model.B_u, model.B_w, model.C, model.D_u, model.D_w, model.C_z, model.D_zu,
-                         hp.D, hp.A, hp.B, hp.Gamma, Ua, x, h, zp, z is not None, Y)
+                         hp.D, hp.A, hp.B, hp.Gamma, Ua, x, h, zp, z is not None, Y, W)
     if status == 1 or not np.all(np.isfinite(Y)):
         raise InputError("the simulation diverged or U has non-finite samples")
     if status == 2:

@@ -58,7 +58,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
                "figures", "characterize", "ingest", "scenario", "blind", "sweep"),
     "formats, rig and signals": ("formats.*", "rig", "effects", "augmented", "paths", "protocols", "references"),
     "model and numerics": ("model", "dynamics", "_kernels", "_stream", "_jit", "_lsq", "_filters", "_preview",
-                           "_stable_inverse", "_scoring", "_frequency", "_periods"),
+                           "_stable_inverse", "_scoring", "_frequency", "_periods", "_dynfit"),
     "bottom": ("_choices", "_effect_names", "_public", "_version", "errors", "_arrays", "_io", "_progress", "_threads",
                "_backend"),
 }
