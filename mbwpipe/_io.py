@@ -7,7 +7,7 @@ import hashlib
 import json
 import os
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -300,3 +300,35 @@ def check_version(origin: object, what: str, version: object, supported: int) ->
             f"(up to {supported}); upgrade mbwpipe"
         )
     return v
+
+
+def check_keys(table: Mapping[str, Any], known: Sequence[str], *, prefix: str = "") -> None:
+    """A key the format does not know is an error naming it and the closest known key (a typo is not a default).
+
+    Parameters
+    ----------
+    table : mapping
+        The table read.
+    known : sequence of str
+        The keys it may have.
+    prefix : str
+        Put before the keys in the error (e.g. ``"sensor."``).
+
+    Returns
+    -------
+    None
+
+    Raises
+    ------
+    InputError
+        An unknown key.
+    """
+    import difflib
+
+    from .errors import InputError
+
+    for key in table:
+        if key not in known:
+            close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
+            hint = f" (did you mean {prefix}{close[0]}?)" if close else f" (known: {', '.join(known)})"
+            raise InputError(f"unknown key {prefix}{key}{hint}")

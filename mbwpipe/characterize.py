@@ -69,17 +69,25 @@ def characterize(
     -------
     Recording
         One experiment per protocol step, ``source = "simulated"``, with the
-        rig file's text.
+        rig file's text (and, for a rig whose model comes from a parameter
+        file, that file's path and SHA-256 in the provenance's ``rig_model``).
 
     Raises
     ------
     InputError
-        An unknown suite, a non-positive amplitude, a negative seed, or an
-        ``[[effects]]`` table of the rig that the effects refuse.
+        An unknown suite, a non-positive amplitude, a negative seed, an
+        ``[[effects]]`` table of the rig that the effects refuse, or, for a rig
+        with a dynamic model, an experiment at another sample rate than the rig's.
     """
     rig = SimulatedRig(config)
     seed = config.seed if seed is None else int(seed)
-    specs = get_suite(suite, config.inputs, amplitude_v=amplitude_v)
+    specs = get_suite(suite, config.inputs, amplitude_v=amplitude_v, sample_rate_hz=config.sample_rate_hz)
+    if config.model is not None:
+        for spec in specs:
+            if spec.sample_rate_hz not in (None, config.sample_rate_hz):
+                raise InputError(f"rig {config.name}: experiment {spec.name} of suite {suite} runs at "
+                                 f"{spec.sample_rate_hz:g} Hz, but the rig's dynamic model at "
+                                 f"{config.sample_rate_hz:g} Hz only")
     experiments = []
     for done, spec in enumerate(specs):
         if progress is not None:
@@ -103,6 +111,7 @@ def characterize(
             "suite_version": SUITE_VERSION,
             "amplitude_v": amplitude_v,
             "seed": seed,
+            **({"rig_model": dict(config.model_source)} if config.model_source else {}),
         },
         rig_config=config.text,
     )

@@ -186,6 +186,31 @@ class DynamicModel:
         """The poles of the linear dynamics (eigenvalues of ``A``, discrete time)."""
         return np.linalg.eigvals(self.A) if self.order else np.zeros(0, dtype=np.complex128)
 
+    def dc_gain(self) -> FloatArray:
+        """The steady-state gain (n, k), µm/V, of the model with the hysteresis state held at h = 0 (w = D_h z).
+
+        For a static model it is ``D``.  The steady state solves ``x = A x + B_u u + B_w D_h z`` with
+        ``z = C_z x + D_zu u``.
+
+        Returns
+        -------
+        ndarray, shape (n, k)
+
+        Raises
+        ------
+        InputError
+            ``I - A - B_w D_h C_z`` is singular: the small-signal loop has no steady state.
+        """
+        Dh = self.hysteresis.D
+        direct = self.D_u + self.D_w @ Dh @ self.D_zu
+        if self.order == 0:
+            return direct
+        loop = np.eye(self.order) - self.A - self.B_w @ Dh @ self.C_z
+        if np.linalg.cond(loop) > 1e12:
+            raise InputError("the model has no DC gain at h = 0 (I - A - B_w D_h C_z is singular)")
+        x = np.linalg.solve(loop, self.B_u + self.B_w @ Dh @ self.D_zu)
+        return direct + (self.C + self.D_w @ Dh @ self.C_z) @ x
+
     def linear_dict(self) -> dict[str, Any]:
         """The linear part as plain JSON-serialisable data (the ``dynamics`` table of a parameter file).
 

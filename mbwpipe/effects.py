@@ -596,7 +596,7 @@ def make_creep(table: Mapping[str, Any], config: RigConfig) -> Creep:
         if weights is None or weights.shape != (len(axes), len(taus)) or not np.all(np.isfinite(weights)):
             raise InputError(f"effect creep: weights must be {len(axes)} lists (one per axis) of "
                              f"{len(taus)} finite numbers (one per time constant)")
-    return Creep(axes, gains, taus, config.params.D, driver, weights)
+    return Creep(axes, gains, taus, config.gain_um_per_v, driver, weights)
 
 
 def make_dynamics(table: Mapping[str, Any], config: RigConfig) -> Dynamics:
@@ -646,7 +646,7 @@ def make_dynamics(table: Mapping[str, Any], config: RigConfig) -> Dynamics:
         raise InputError(f"effect dynamics: mode_hz must be below the Nyquist frequency {nyquist:g} Hz")
     amp = float(table.get("amplifier_hz", 3000.0))
     # the amplifier of input j drives output j (direct transfers)
-    inputs = tuple(i for i in axes if i < config.params.n_inputs)
+    inputs = tuple(i for i in axes if i < len(config.inputs))
     return Dynamics(axes, mode, zeta, amp, inputs, mode2, zeta2, weight2, weight)
 
 
@@ -680,7 +680,7 @@ def make_asymmetry(table: Mapping[str, Any], config: RigConfig) -> Asymmetry:
     power = table.get("power", 2)
     if driver not in ("input", "output") or power not in (2, 3):
         raise InputError("effect asymmetry: driver must be input or output, power 2 or 3")
-    return Asymmetry(axes, _per_axis(table, "even_fraction", 0.04, len(axes)), config.params.D, driver, int(power))
+    return Asymmetry(axes, _per_axis(table, "even_fraction", 0.04, len(axes)), config.gain_um_per_v, driver, int(power))
 
 
 def make_drift(table: Mapping[str, Any], config: RigConfig) -> Drift:
@@ -772,7 +772,7 @@ def make_sensor(table: Mapping[str, Any], config: RigConfig) -> Sensor:
     """
     _check_keys(table, {"cubic_fraction"})
     axes = _axes(table, config)
-    return Sensor(axes, _per_axis(table, "cubic_fraction", 0.02, len(axes)), config.params.D)
+    return Sensor(axes, _per_axis(table, "cubic_fraction", 0.02, len(axes)), config.gain_um_per_v)
 
 
 #: The one registry of effect types, by the ``type`` key of an ``[[effects]]``

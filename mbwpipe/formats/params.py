@@ -36,11 +36,10 @@ from pathlib import Path
 from typing import Any
 
 from .._version import __version__
-from .._io import read_json_document, to_json, write_bytes_atomic
+from .._io import check_keys, read_json_document, to_json, write_bytes_atomic
 from ..errors import FormatError, InputError
 from ..dynamics import LINEAR_FIELDS, DynamicModel
 from ..model import BoucWenParams
-from .rig import check_keys
 
 FORMAT_NAME = "mbwpipe.params"
 FORMAT_VERSION = 2

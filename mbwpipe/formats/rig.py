@@ -25,8 +25,22 @@ Format ``mbwpipe.rig`` version 1::
     B = [[...]]                 # 1/V
     Gamma = [[...]]             # 1/V
 
+    [dynamics]                  # optional linear dynamics joined to the [model]
+    A = [[...]]                 # m x m, discrete time at 1/sample_rate_hz (see below)
+    B_w = [[...]]               # m x n_w
+    C = [[...]]                 # n x m, µm per state
+
     [[effects]]                 # optional unmodelled effects, applied in order
     type = "..."                # see mbwpipe.effects.EFFECTS
+
+A rig with a ``[dynamics]`` table has a :class:`mbwpipe.dynamics.DynamicModel`
+as its core: ``[model]`` holds its hysteresis (n_w x n_z) and ``[dynamics]``
+the linear part (``A, B_u, B_w, C, D_u, D_w, C_z, D_zu``; defaults in
+:data:`DYNAMICS_DEFAULTS`) and optionally ``sample_time_s`` (s, default
+``1 / sample_rate_hz``), ``hysteresis_inputs`` and ``hysteresis_outputs``.
+Instead of matrices, ``[model] params = "file.json"`` takes the whole model
+from a parameter file (format 1 or 2, a path relative to the rig file).
+A dynamic model's sample time must be ``1 / sample_rate_hz``.
 
 Built-in rigs live in ``mbwpipe/rigs/`` and are named by their file stem.
 """
@@ -35,7 +49,6 @@ from __future__ import annotations
 
 import os
 import tomllib
-from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -44,7 +57,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .._io import check_version
+from .._io import check_keys, check_version
+from ..dynamics import LINEAR_FIELDS, DynamicModel
 from ..errors import FormatError, InputError
 from ..model import BoucWenParams
 
@@ -72,7 +86,7 @@ class RigConfig:
     sample_rate_hz : float
         Sample rate, Hz.
     params : BoucWenParams
-        The Bouc-Wen core (names of the inputs and outputs).
+        The Bouc-Wen core (names of the inputs and outputs); with ``model``, the model's hysteresis (n_w x n_z).
     limit_v : ndarray, shape (k,)
         Symmetric amplifier limits, V.
     noise_rms_um : ndarray, shape (n,)
@@ -87,6 +101,12 @@ class RigConfig:
         The file's text (stored in every recording made with it).
     extra : dict
         Further settings; not read from the file (empty after :func:`parse_rig`).
+    model : DynamicModel, optional
+        The core when it has linear dynamics (order >= 1, sample time ``1 / sample_rate_hz``); None: the static
+        core ``params``.
+    model_source : dict
+        Where a model given by ``[model] params`` came from: ``params`` (the path as written) and ``sha256``
+        (of the file's bytes); empty when the rig file holds its model.
     """
 
     name: str
@@ -101,16 +121,36 @@ class RigConfig:
     sensor_bandwidth_hz: float = 0.0
     text: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    model: DynamicModel | None = None
+    model_source: dict[str, str] = field(default_factory=dict)
 
     @property
     def inputs(self) -> tuple[str, ...]:
         """Names of the k inputs."""
-        return self.params.inputs
+        return self.params.inputs if self.model is None else self.model.inputs
 
     @property
     def outputs(self) -> tuple[str, ...]:
         """Names of the n outputs."""
-        return self.params.outputs
+        return self.params.outputs if self.model is None else self.model.outputs
+
+    @property
+    def gain_um_per_v(self) -> FloatArray:
+        """The rig's linear gain (n, k), µm/V: the core's D, or a dynamic model's DC gain at h = 0.
+
+        The effects that scale with the core's gain (creep, asymmetry, sensor) read it.
+
+        Raises
+        ------
+        InputError
+            A dynamic model without a DC gain (its small-signal loop has a pole at 1).
+        """
+        if self.model is None:
+            return self.params.D
+        try:
+            return self.model.dc_gain()
+        except InputError as exc:
+            raise InputError(f"rig {self.name}: {exc}") from None
 
 
 def bare_rig(params: BoucWenParams, *, name: str, sample_rate_hz: float, limit_v: float,
@@ -182,42 +222,79 @@ def per_channel(value: Any, count: int, what: str) -> FloatArray:
 
 
 TOP_KEYS = ("format", "version", "name", "description", "seed", "sample_rate_hz", "inputs", "outputs",
-            "amplifier", "sensor", "model", "effects")
+            "amplifier", "sensor", "model", "dynamics", "effects")
 TABLE_KEYS = {"amplifier": ("limit_v",), "sensor": ("noise_rms_um", "quantum_um", "bandwidth_hz"),
-              "model": ("D", "A", "B", "Gamma")}
+              "model": ("D", "A", "B", "Gamma", "params"),
+              "dynamics": ("sample_time_s", "hysteresis_inputs", "hysteresis_outputs") + LINEAR_FIELDS}
+#: What a ``[dynamics]`` table's optional matrices are when it leaves them out: no voltage path to the states
+#: (``B_u``) or to the outputs (``D_u``), no direct hysteresis path to the outputs (``D_w``), the hysteresis driven
+#: by the voltages alone (``C_z = 0``, ``D_zu = I``, when the hysteresis has k inputs): a cascade.
+DYNAMICS_DEFAULTS = ("B_u", "D_u", "D_w", "C_z", "D_zu")
+#: Largest relative difference between ``sample_rate_hz * sample_time_s`` and 1 taken as agreement.
+RATE_TOLERANCE = 1e-9
 
 
-def check_keys(table: Mapping[str, Any], known: Sequence[str], *, prefix: str = "") -> None:
-    """A key the format does not know is an error naming it and the closest known key (a typo is not a default).
-
-    Parameters
-    ----------
-    table : mapping
-        The table read.
-    known : sequence of str
-        The keys it may have.
-    prefix : str
-        Put before the keys in the error (e.g. ``"sensor."``).
-
-    Returns
-    -------
-    None
-
-    Raises
-    ------
-    InputError
-        An unknown key.
-    """
-    import difflib
-
-    for key in table:
-        if key not in known:
-            close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
-            hint = f" (did you mean {prefix}{close[0]}?)" if close else f" (known: {', '.join(known)})"
-            raise InputError(f"unknown key {prefix}{key}{hint}")
+def _names(doc: dict[str, Any], key: str, given: tuple[str, ...]) -> tuple[str, ...]:
+    """The rig's ``inputs`` or ``outputs``: as the model names them, or as the file does when they agree."""
+    if key not in doc:
+        return given
+    names = tuple(str(x) for x in doc[key])
+    if names != given:
+        raise InputError(f"{key} {list(names)} are not the model's {list(given)}")
+    return names
 
 
-def parse_rig(text: str, *, origin: str = "<rig>") -> RigConfig:
+def _dynamics(doc: dict[str, Any], table: dict[str, Any]) -> DynamicModel:
+    """The model of an inline ``[dynamics]`` table joined to the ``[model]`` hysteresis."""
+    inputs, outputs = tuple(doc["inputs"]), tuple(doc["outputs"])
+    k, n = len(inputs), len(outputs)
+    nw, nz = np.shape(np.array(doc["model"]["D"], dtype=np.float64))
+    h_in = tuple(table.get("hysteresis_inputs", inputs if nz == k else [f"z{j + 1}" for j in range(nz)]))
+    h_out = tuple(table.get("hysteresis_outputs", outputs if nw == n else [f"w{i + 1}" for i in range(nw)]))
+    hysteresis = BoucWenParams.from_mapping(doc["model"], inputs=h_in, outputs=h_out)
+    A = np.array(table["A"], dtype=np.float64)
+    if A.ndim != 2 or A.size == 0:
+        raise InputError("dynamics.A must be a square matrix of at least one state (a static rig has no [dynamics])")
+    m = A.shape[0]
+    if "D_zu" not in table and nz != k:
+        raise InputError(f"dynamics.D_zu is needed: the hysteresis has {nz} inputs, the rig {k}")
+    defaults = {"B_u": np.zeros((m, k)), "D_u": np.zeros((n, k)), "D_w": np.zeros((n, nw)),
+                "C_z": np.zeros((nz, m)), "D_zu": np.eye(k)}
+    body = {name: table.get(name, defaults.get(name)) for name in LINEAR_FIELDS}
+    missing = [name for name, value in body.items() if value is None]
+    if missing:
+        raise InputError(f"[dynamics] lacks {', '.join(missing)}")
+    try:
+        return DynamicModel.from_linear_dict(hysteresis, dict(body, sample_time_s=table["sample_time_s"]),
+                                             inputs=inputs, outputs=outputs)
+    except InputError as exc:
+        raise InputError(f"[dynamics]: {exc}") from None
+
+
+def _core(doc: dict[str, Any], base: Path) -> tuple[BoucWenParams, DynamicModel | None, dict[str, str]]:
+    """The rig's core: the static ``[model]``, ``[model]`` with ``[dynamics]``, or a ``[model] params`` file."""
+    from .._io import sha256_file
+    from .params import read_params_file
+
+    table = doc["model"]
+    if "params" not in table:
+        if "dynamics" not in doc:
+            return BoucWenParams.from_mapping(table, inputs=doc["inputs"], outputs=doc["outputs"]), None, {}
+        return (model := _dynamics(doc, doc["dynamics"])).hysteresis, model, {}
+    if len(table) > 1 or "dynamics" in doc:
+        raise InputError("[model] params takes the whole model from its file: no D, A, B, Gamma or [dynamics] beside it")
+    path = base / str(table["params"])
+    pf = read_params_file(path)
+    if pf.effects:
+        raise InputError(f"model.params: {path} is an augmented model; give its effects as [[effects]] tables")
+    model = pf.model
+    _names(doc, "inputs", model.inputs)
+    _names(doc, "outputs", model.outputs)
+    source = {"params": str(table["params"]), "sha256": sha256_file(path)}
+    return pf.params, (model if model.order else None), source
+
+
+def parse_rig(text: str, *, origin: str = "<rig>", base: str | os.PathLike[str] | None = None) -> RigConfig:
     """Parse rig TOML text.
 
     Parameters
@@ -227,6 +304,9 @@ def parse_rig(text: str, *, origin: str = "<rig>") -> RigConfig:
     origin : str
         Where it came from, named in the errors; its stem is the rig's name
         when the text has none.
+    base : path-like, optional
+        The folder a relative ``[model] params`` path is taken from (default:
+        the current directory; :func:`load_rig` gives the rig file's folder).
 
     Returns
     -------
@@ -237,7 +317,10 @@ def parse_rig(text: str, *, origin: str = "<rig>") -> RigConfig:
     FormatError
         Not TOML, another format, a newer version, missing or unknown keys,
         or invalid values.  The ``[[effects]]`` tables are only checked for
-        a ``type`` here (the effects check the rest when the rig is built).
+        a ``type`` here (the effects check the rest when the rig is built);
+        a dynamic model whose sample time is not ``1 / sample_rate_hz``; a
+        ``[model] params`` file :func:`mbwpipe.formats.params.read_params_file`
+        refuses.
     """
     try:
         doc = tomllib.loads(text)
@@ -253,8 +336,13 @@ def parse_rig(text: str, *, origin: str = "<rig>") -> RigConfig:
                 if not isinstance(doc[table], dict):
                     raise InputError(f"[{table}] must be a table")
                 check_keys(doc[table], keys, prefix=f"{table}.")
-        params = BoucWenParams.from_mapping(doc["model"], inputs=doc["inputs"], outputs=doc["outputs"])
-        k, n = params.n_inputs, params.n_outputs
+        given_rate = float(doc.get("sample_rate_hz", DEFAULT_SAMPLE_RATE_HZ))
+        if not np.isfinite(given_rate) or given_rate <= 0:
+            raise InputError("sample_rate_hz must be positive")
+        if "dynamics" in doc:
+            doc["dynamics"].setdefault("sample_time_s", 1.0 / given_rate)
+        params, model, model_source = _core(doc, Path.cwd() if base is None else Path(base))
+        k, n = (params.n_inputs, params.n_outputs) if model is None else (model.n_inputs, model.n_outputs)
         amp = doc.get("amplifier", {})
         sensor = doc.get("sensor", {})
         limit = per_channel(amp.get("limit_v", DEFAULT_LIMIT_V), k, "amplifier.limit_v")
@@ -269,9 +357,11 @@ def parse_rig(text: str, *, origin: str = "<rig>") -> RigConfig:
         quantum = float(sensor.get("quantum_um", 0.0))
         if not np.isfinite(quantum) or quantum < 0:
             raise InputError("sensor.quantum_um must be >= 0")
-        rate = float(doc.get("sample_rate_hz", DEFAULT_SAMPLE_RATE_HZ))
-        if not np.isfinite(rate) or rate <= 0:
-            raise InputError("sample_rate_hz must be positive")
+        default_rate = DEFAULT_SAMPLE_RATE_HZ if model is None else 1.0 / model.sample_time_s
+        rate = float(doc.get("sample_rate_hz", default_rate))
+        if model is not None and not abs(rate * model.sample_time_s - 1.0) <= RATE_TOLERANCE:
+            raise InputError(f"sample_rate_hz = {rate:g} Hz, but the dynamic model's sample time is "
+                             f"{model.sample_time_s:g} s ({1.0 / model.sample_time_s:g} Hz): they must agree")
         seed = int(doc.get("seed", 0))
         if seed < 0:
             raise InputError("seed must be >= 0")
@@ -294,6 +384,8 @@ def parse_rig(text: str, *, origin: str = "<rig>") -> RigConfig:
         effects=tuple(effects),
         sensor_bandwidth_hz=bandwidth,
         text=text,
+        model=model,
+        model_source=model_source,
     )
 
 
@@ -325,7 +417,7 @@ def load_rig(name_or_path: str | os.PathLike[str] | None = None) -> RigConfig:
             text = p.read_text(encoding="utf-8")
         except UnicodeDecodeError:
             raise FormatError(f"{p}: not a text (TOML) file") from None
-        return parse_rig(text, origin=str(p))
+        return parse_rig(text, origin=str(p), base=p.parent)
     name = str(name_or_path).replace(".", "_").replace("-", "_")
     if name not in builtin_rigs():
         raise FormatError(f"no rig file or built-in rig {str(name_or_path)!r} (built-in: {', '.join(builtin_rigs())})")
