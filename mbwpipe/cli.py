@@ -203,10 +203,11 @@ def characterize(
     rig: Annotated[
         str, typer.Option("--rig", help="Rig file (TOML) or built-in rig: pt230_94 (realistic), pt230_94_noise, pt230_94_ideal.")
     ] = "pt230_94",
-    suite: Annotated[str, typer.Option("--suite", help="Protocol suite: paper, standard, multisine or unipolar "
-                                         "(mbwpipe.protocols).")] = "paper",
+    suite: Annotated[str, typer.Option("--suite", help="Protocol suite: paper, standard, multisine, "
+                                         "orthogonal_multisine or unipolar (mbwpipe.protocols).")] = "paper",
     seed: Annotated[int | None, typer.Option("--seed", help="Seed of noise and effects (default: the rig's).")] = None,
-    amplitude: Annotated[float, typer.Option("--amplitude", help="Peak voltage of the major loops, V.")] = 200.0,
+    amplitude: Annotated[float, typer.Option("--amplitude", help="Peak voltage of the major loops, V "
+                                             "(orthogonal_multisine: RMS levels 0.05, 0.1, 0.2 of it).")] = 200.0,
     rrd: Rrd = None,
     quiet: Quiet = False,
 ) -> None:
