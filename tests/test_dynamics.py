@@ -157,3 +157,18 @@ def test_a_malformed_dynamics_table_is_a_format_error(tmp_path) -> None:
     (tmp_path / "bad.json").write_text(json.dumps(body))
     with pytest.raises(FormatError, match="cascade"):
         read_params_file(tmp_path / "bad.json")
+
+
+@pytest.mark.parametrize("make", [_cascade, _feedback])
+def test_dc_gain_is_the_steady_state_with_the_hysteresis_at_rest(make) -> None:
+    """The DC gain takes w = D_h z (h held at 0): the steady state of the model with A_h = B_h = Gamma_h = 0.
+    A static model's is D."""
+    import dataclasses
+
+    np.testing.assert_array_equal(DynamicModel.static(P).dc_gain(), P.D)
+    model = make(np.random.default_rng(4))
+    zero = np.zeros_like(P.D)
+    at_rest = dataclasses.replace(model, hysteresis=P.replace(A=zero, B=zero, Gamma=zero))
+    u = np.array([1.0, -2.0])
+    Y = simulate_dynamic(at_rest, np.tile(u, (4000, 1)))
+    np.testing.assert_allclose(Y[-1], model.dc_gain() @ u, rtol=1e-9)

@@ -10,12 +10,16 @@ from mbwpipe.protocols import (
     MULTI_FREQUENCIES_HZ,
     MULTISINE_RAMP_S,
     MULTISINE_TONES,
+    ORTHOGONAL_PERIOD_SAMPLES,
+    ORTHOGONAL_SEED,
     SUITE_VERSION,
     SUITES,
     Drive,
     ExperimentSpec,
     get_suite,
     multisine,
+    multisine_bins,
+    orthogonal_multisines,
     plateau_duration,
     plateaus,
     sine,
@@ -148,11 +152,14 @@ def test_standard_suite_adds_holds_and_fast_triangles():
 @pytest.mark.parametrize("name", sorted(SUITES))
 @pytest.mark.parametrize("amplitude", [200.0, 60.0])
 def test_every_suite_respects_its_amplitude_and_starts_at_zero_going_up(name, amplitude):
-    """Every command within ±amplitude V, at 0 V on the first sample, and first moving up (module docstring)."""
+    """Every command within ±amplitude V, at 0 V on the first sample, and first moving up (module docstring);
+    a periodic experiment starts where its period does."""
     for spec in get_suite(name, XYZ, amplitude_v=amplitude):
         t, U = spec.command(3, RIG_RATE_HZ)
         assert U.shape == (t.size, 3) and np.all(np.isfinite(U))
         assert np.abs(U).max() <= amplitude * (1 + 1e-3), spec.name
+        if spec.period_samples:
+            continue
         assert np.all(U[0] == 0.0), spec.name
         for d in spec.drives:  # going up: the first voltage off 0 V is positive (a multisine ramps to its start)
             u = U[:, d.input_index]
@@ -206,3 +213,78 @@ def test_get_suite_rejects_bad_requests():
     for name in ("paper", "unipolar"):
         with pytest.raises(InputError, match="supports up to"):
             get_suite(name, too_many)
+
+
+# ---- periodic orthogonal random-phase multisines -----------------------------------------------------------------
+
+def test_orthogonal_multisines_are_orthogonal_flat_periodic_and_seeded():
+    k, N, P, R, fs = 3, 512, 3, 6, 1e4
+    U = orthogonal_multisines(k, sample_rate_hz=fs, f_min_hz=100.0, f_max_hz=2000.0, rms_v=20.0, realisations=R,
+                              period_samples=N, n_periods=P, seed=5)
+    assert U.shape == (P * N, k, R)
+    periods = U.reshape(P, N, k, R)
+    assert np.array_equal(periods[0], periods[1]) and np.array_equal(periods[0], periods[2])  # exactly periodic
+    np.testing.assert_allclose(U.std(axis=0), 20.0, rtol=1e-12)  # the RMS of every input and realisation
+    lo, hi = multisine_bins(f_min_hz=100.0, f_max_hz=2000.0, sample_rate_hz=fs, period_samples=N)
+    assert (lo, hi) == (6, 102)  # 100 Hz is 5.12 bins of 19.53 Hz: the first bin at or above it
+    X = np.fft.rfft(periods[0], axis=0)  # (N/2 + 1, k, R)
+    on = np.zeros(N // 2 + 1, bool)
+    on[lo:hi + 1] = True
+    mag = np.abs(X[on])
+    np.testing.assert_allclose(mag, mag[0, 0, 0], rtol=1e-9)  # flat: one amplitude at every bin, input, realisation
+    assert np.abs(X[~on]).max() < 1e-9 * mag.max()  # nothing elsewhere (DC included)
+    # per group of k realisations the input matrix at every excited bin has condition number 1
+    groups = X[on].reshape(-1, k, R // k, k).transpose(0, 2, 1, 3)  # (F, group, input, realisation)
+    np.testing.assert_allclose(np.linalg.cond(groups), 1.0, rtol=1e-9)
+    # the phases are random: different groups, inputs and seeds differ
+    assert not np.allclose(U[:, :, 0], U[:, :, k])
+    np.testing.assert_array_equal(U, orthogonal_multisines(k, sample_rate_hz=fs, f_min_hz=100.0, f_max_hz=2000.0,
+                                                           rms_v=20.0, realisations=R, period_samples=N,
+                                                           n_periods=P, seed=5))
+    other = orthogonal_multisines(k, sample_rate_hz=fs, f_min_hz=100.0, f_max_hz=2000.0, rms_v=20.0,
+                                  realisations=R, period_samples=N, n_periods=P, seed=6)
+    assert not np.allclose(U, other)
+
+
+def test_orthogonal_multisines_give_the_frequency_response_matrix():
+    """The robust FRM estimate (mbwpipe._frequency) takes them as they are: a static 3 x 3 gain comes back."""
+    from mbwpipe._frequency import estimate_frf
+
+    k, N, P, R = 3, 256, 2, 6
+    U = orthogonal_multisines(k, sample_rate_hz=1e3, f_min_hz=1.0, f_max_hz=300.0, rms_v=10.0, realisations=R,
+                              period_samples=N, n_periods=P, seed=1)
+    G = np.array([[1.0, 0.2, -0.1], [0.05, 0.8, 0.3], [0.0, -0.4, 0.5]])
+    u = U.reshape(P, N, k, R).transpose(1, 2, 3, 0)  # (N, k, R, P)
+    y = np.einsum("ij,tjrp->tirp", G, u)
+    frf = estimate_frf(u, y, fs_hz=1e3)
+    assert frf.bins.tolist() == list(range(1, 77)) and frf.n_groups == 2
+    np.testing.assert_allclose(frf.G, np.broadcast_to(G, frf.G.shape), atol=1e-12)
+
+
+def test_orthogonal_multisines_refuse_bad_settings():
+    ok = dict(sample_rate_hz=1e4, f_min_hz=10.0, f_max_hz=1e3, rms_v=10.0, realisations=3, period_samples=1024)
+    for change, message in [({"realisations": 4}, "multiple of the inputs"), ({"rms_v": 0.0}, "positive voltage"),
+                            ({"f_min_hz": 2e3}, "no DFT bin"), ({"f_min_hz": 5001.0, "f_max_hz": 6e3}, "no DFT bin"),
+                            ({"period_samples": 2}, "at least 4 samples"), ({"n_periods": 0}, "one period"),
+                            ({"seed": -1}, "seed")]:
+        with pytest.raises(InputError, match=message):
+            orthogonal_multisines(3, **(ok | change))
+
+
+def test_orthogonal_multisine_suite():
+    suite = get_suite("orthogonal_multisine", XYZ, amplitude_v=200.0, sample_rate_hz=1e4)
+    names = [s.name for s in suite]
+    assert names == [f"ms_{level}_r{i}" for level in (10, 20, 40) for i in range(1, 7)]
+    spec = suite[names.index("ms_20_r5")]
+    assert spec.kind == "periodic" and spec.sample_rate_hz == 1e4 and spec.period_samples == ORTHOGONAL_PERIOD_SAMPLES
+    t, U = spec.command(3, 1e4)
+    expected = orthogonal_multisines(3, sample_rate_hz=1e4, f_min_hz=1e4 / 4096, f_max_hz=2e3, rms_v=20.0,
+                                     realisations=6, period_samples=4096, n_periods=2, seed=ORTHOGONAL_SEED)
+    np.testing.assert_array_equal(U, expected[:, :, 4])
+    info = spec.describe(XYZ)
+    assert info["period_samples"] == 4096 and info["n_periods"] == 2 and t.size == 8192
+    assert info["drives"][0] | {"input": "x"} == info["drives"][0] and info["drives"][2]["bins"] == [1, 819]
+    # at another rig rate the experiments are at that rate, the band scaled with it (up to a fifth of the rate)
+    slow = get_suite("orthogonal_multisine", ("x",), amplitude_v=25.0, sample_rate_hz=1e3)
+    assert [s.name for s in slow] == ["ms_1p25_r1", "ms_1p25_r2", "ms_2p5_r1", "ms_2p5_r2", "ms_5_r1", "ms_5_r2"]
+    assert slow[0].sample_rate_hz == 1e3 and slow[0].drives[0].bins == (1, 819)
