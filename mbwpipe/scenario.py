@@ -40,7 +40,7 @@ from ._version import __version__
 from .characterize import characterize
 from .errors import InputError
 from .formats.recording import Recording
-from .formats.rig import load_rig, parse_rig
+from .formats.rig import RigConfig, load_rig, parse_rig
 from .formats.truth import Truth
 from ._choices import Campaign as Campaign  # the command line's names
 
@@ -151,6 +151,15 @@ class Scenario:
         return Truth(seed=self.seed, campaign=self.campaign, effects=self.hidden, rig_toml=self.rig_text)
 
 
+def _static_base(base: str) -> RigConfig:
+    """The base rig of a scenario: its matrices are perturbed in its text, so a rig with a dynamic model is refused."""
+    cfg = load_rig(base)
+    if cfg.model is not None or cfg.model_source:
+        raise InputError(f"rig {cfg.name}: a scenario perturbs a static rig's [model] matrices; this rig's model is "
+                         f"{'dynamic' if cfg.model is not None else 'from a parameter file'}")
+    return cfg
+
+
 def _perturbed(text: str, rng: np.random.Generator, rel: float) -> str:
     cfg = parse_rig(text)
     p = cfg.params
@@ -192,14 +201,14 @@ def draw(seed: int, *, base: str = "pt230_94_noise", perturb: float = 0.03,
     Raises
     ------
     InputError
-        A negative seed.
+        A negative seed, or a ``base`` rig with a dynamic model or a ``[model] params`` file.
     FormatError
         A ``base`` that is no rig (:func:`mbwpipe.formats.rig.load_rig`).
     """
     if int(seed) < 0:
         raise InputError(f"seed must be >= 0, got {seed}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5CE7A210]))
-    cfg = load_rig(base)
+    cfg = _static_base(base)
     text = _perturbed(cfg.text, rng, perturb)
     effect = str(choices[int(rng.integers(len(choices)))])
     if effect == "none":
@@ -238,12 +247,12 @@ def draw_compound(seed: int, *, base: str = "pt230_94_noise", perturb: float = 0
     Raises
     ------
     InputError
-        A negative seed.
+        A negative seed, or a ``base`` rig with a dynamic model or a ``[model] params`` file.
     """
     if int(seed) < 0:
         raise InputError(f"seed must be >= 0, got {seed}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xC0315EED]))
-    cfg = load_rig(base)
+    cfg = _static_base(base)
     text = _perturbed(cfg.text, rng, perturb)
     outs = list(cfg.outputs)
     count = int(rng.choice(len(COMPOUND_COUNTS), p=COMPOUND_COUNTS))

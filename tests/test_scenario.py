@@ -6,6 +6,7 @@ import json
 from collections import Counter
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from mbwpipe.cli import app
@@ -90,3 +91,15 @@ def test_compound_scenario_on_the_command_line(tmp_path):
     bad = CliRunner().invoke(app, ["scenario", "--seed", "1", "--campaign", "triple", "-o", str(tmp_path / "x.mcap"),
                                    "--truth", str(tmp_path / "x.json")])
     assert bad.exit_code == 2 and "--campaign" in bad.stderr and not (tmp_path / "x.mcap").exists()
+
+
+def test_a_scenario_refuses_a_base_rig_with_a_dynamic_model():
+    """Its matrices are perturbed in the rig's text: a dynamic model (or one in a parameter file) has none there."""
+    from pathlib import Path
+
+    from mbwpipe.errors import InputError
+
+    rig = Path(__file__).resolve().parents[1] / "docs" / "examples" / "one_axis_mode.toml"
+    for make in (draw, draw_compound):
+        with pytest.raises(InputError, match="a scenario perturbs a static rig's"):
+            make(1, base=str(rig))
