@@ -176,7 +176,8 @@ def sweep(params: BoucWenParams, *, plants: int, spread: float, seed: int, rig: 
     ------
     InputError
         ``plants`` < 1, a spread outside [0, 1), a negative seed or ``jobs``, a rig whose names differ from
-        the model's, or a scheduler that cannot be reached.
+        the model's, a rig with a dynamic model (each plant's core replaces a static one), or a scheduler that
+        cannot be reached.
     """
     from ._backend import map_in_order
 
@@ -187,6 +188,9 @@ def sweep(params: BoucWenParams, *, plants: int, spread: float, seed: int, rig: 
     if seed < 0 or jobs < 0:
         raise InputError(f"seed and jobs must be >= 0, got {seed}, {jobs}")
     base = model_rig(params) if rig is None else rig
+    if base.model is not None:
+        raise InputError(f"rig {base.name} has a dynamic model; sweep puts each plant's static core in a static "
+                         "rig's place and takes no dynamic one")
     if (base.inputs, base.outputs) != (params.inputs, params.outputs):
         raise InputError(f"rig {base.name} has inputs {list(base.inputs)} / outputs {list(base.outputs)}, the "
                          f"parameters {list(params.inputs)} / {list(params.outputs)}")

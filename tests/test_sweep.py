@@ -107,6 +107,9 @@ def test_rig_with_other_names_and_bad_options_refused(nominal):
     rect = BoucWenParams(D=[[0.1]], A=[[0.03]], B=[[0.005]], Gamma=[[0.001]], inputs=("a",), outputs=("p",))
     with pytest.raises(InputError, match="rig pt230.94-ideal has inputs"):
         sweep(rect, plants=1, spread=0.1, seed=0, rig=load_rig("pt230_94_ideal"))
+    mode_rig = load_rig(Path(__file__).resolve().parents[1] / "docs" / "examples" / "one_axis_mode.toml")
+    with pytest.raises(InputError, match="rig one-axis-mode has a dynamic model"):
+        sweep(mode_rig.params, plants=1, spread=0.1, seed=0, rig=mode_rig)
     for kwargs, message in [({"plants": 0}, "plants >= 1"), ({"spread": -0.1}, r"spread must be in \[0, 1\)"),
                             ({"spread": 1.0}, "spread must be"), ({"spread": float("nan")}, "spread must be"),
                             ({"seed": -1}, "seed and jobs")]:
