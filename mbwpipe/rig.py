@@ -7,7 +7,7 @@ Each part is a separate stage acting on whole signals (time on axis 0):
 2. core: the multivariable Bouc-Wen model (Eq. 4) on the applied voltages,
    starting from ``h = 0`` at the first sample of every experiment (the
    actuator rests at 0 V between experiments); for a rig with a dynamic model
-   (:attr:`RigConfig.model`), that model instead, from rest (x = 0, h = 0), by
+   (``RigConfig.model``), that model instead, from rest (x = 0, h = 0), by
    :func:`mbwpipe.dynamics.simulate_dynamic`, at its sample time only;
 3. effects: unmodelled physics (creep, dynamics, asymmetry, drift ...), each
    an :class:`mbwpipe.effects.Effect` configured by an ``[[effects]]`` table

@@ -258,8 +258,8 @@ def _dynamics(doc: dict[str, Any], table: dict[str, Any]) -> DynamicModel:
     m = A.shape[0]
     if "D_zu" not in table and nz != k:
         raise InputError(f"dynamics.D_zu is needed: the hysteresis has {nz} inputs, the rig {k}")
-    defaults = {"B_u": np.zeros((m, k)), "D_u": np.zeros((n, k)), "D_w": np.zeros((n, nw)),
-                "C_z": np.zeros((nz, m)), "D_zu": np.eye(k)}
+    shapes = {"B_u": (m, k), "D_u": (n, k), "D_w": (n, nw), "C_z": (nz, m)}
+    defaults = {name: np.eye(k) if name == "D_zu" else np.zeros(shapes[name]) for name in DYNAMICS_DEFAULTS}
     body = {name: table.get(name, defaults.get(name)) for name in LINEAR_FIELDS}
     missing = [name for name, value in body.items() if value is None]
     if missing:
