@@ -96,7 +96,8 @@ def characterize(
         run = rig.run(t, U, rng=experiment_rng(seed, spec.name))
         info = spec.describe(config.inputs) | {"n_saturated": run.n_saturated}
         excited = tuple(config.inputs[d.input_index] for d in spec.drives)
-        experiments.append(Experiment(spec.name, t, run.U, run.Y, excited=excited, kind=spec.kind, info=info))
+        experiments.append(Experiment(spec.name, t, run.U, run.Y, excited=excited, kind=spec.kind, info=info,
+                                      period_samples=spec.period_samples))
     return Recording(
         inputs=config.inputs,
         outputs=config.outputs,

@@ -520,10 +520,9 @@ class ExperimentSpec:
         -------
         dict
             Suite version, duration, sample rate and the drives; for a periodic experiment also
-            ``period_samples`` and ``n_periods``.
+            ``n_periods`` (its period is the experiment's ``period_samples`` in the recording).
         """
-        periodic = {"period_samples": self.period_samples,
-                    "n_periods": int(round(self.duration_s * (self.sample_rate_hz or 0.0) + 1)) // self.period_samples
+        periodic = {"n_periods": int(round(self.duration_s * (self.sample_rate_hz or 0.0) + 1)) // self.period_samples
                     } if self.period_samples else {}
         return {
             "suite_version": SUITE_VERSION,
