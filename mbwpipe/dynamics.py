@@ -449,13 +449,15 @@ def periodic_state(model: DynamicModel, U: ArrayLike, *, max_periods: int = 50, 
 
 
 def estimate_state(model: DynamicModel, U: ArrayLike, Y: ArrayLike, n_samples: int, *,
-                   start: State | None = None, iterations: int = 2, ridge: float = 1e-9) -> State:
-    """The linear dynamics' state at the first sample that makes the model match the first measured samples.
+                   start: State | None = None, hysteresis: bool = False, iterations: int | None = None,
+                   ridge: float = 1e-9) -> State:
+    """The state at the first sample that makes the model match the first measured samples.
 
-    Gauss-Newton on ``x[0]`` (the hysteresis state stays as ``start`` gives it): the sensitivity of the first
-    ``n_samples`` outputs to each state is taken by finite differences on those samples alone, the step solved
-    by least squares with a small ridge (states the samples do not observe stay where they were).  Nothing else
-    of the measured output is used.
+    Gauss-Newton on the linear dynamics' states ``x[0]`` and, with ``hysteresis`` or for a static model (whose
+    only state it is), on the hysteresis state ``h`` too: the sensitivity of the first ``n_samples`` outputs
+    to each state is taken by finite differences on those samples alone, the step solved by least squares
+    with a small ridge (states the samples do not observe stay where they were) and halved until it lowers
+    the squared error.  Nothing else of the measured output is used.
 
     Parameters
     ----------
@@ -468,9 +470,14 @@ def estimate_state(model: DynamicModel, U: ArrayLike, Y: ArrayLike, n_samples: i
     n_samples : int
         How many first samples to match.
     start : State, optional
-        The state to start from (default zero; e.g. the periodic state).
+        The state to start from (default zero; e.g. the periodic state).  A continuation (``z`` given) stays
+        one: its ``h`` (at the sample before) is the one estimated.
+    hysteresis : bool, optional
+        Also estimate the hysteresis state ``h`` (µm); always done for a static model (order 0).
     iterations : int, optional
-        Gauss-Newton steps (one is exact for the linear structures).
+        Sensitivities taken at most (default 2 for ``x`` alone, where one is exact for a cascade; 10 with
+        ``h``, on which the outputs depend nonlinearly).  A sensitivity serves further Gauss-Newton steps while
+        each lowers the squared error by at least a factor 4; the steps stop once one changes nothing.
     ridge : float, optional
         Tikhonov weight, relative to the largest squared singular value of the sensitivity.
 
@@ -489,21 +496,62 @@ def estimate_state(model: DynamicModel, U: ArrayLike, Y: ArrayLike, n_samples: i
         raise InputError(f"need 1 <= n_samples <= the record's length and Y of {model.n_outputs} columns, "
                          f"got n_samples={n_samples}, Y {Ym.shape}")
     x, h, z = _start(model, start)
-    if model.order == 0:
+    m = model.order
+    with_h = hysteresis or m == 0
+    n_par = m + (h.size if with_h else 0)
+    if n_par == 0:
         return State(x=x, h=h, z=z)
     Uq, target = Ua[:n_samples], Ym[:n_samples].reshape(-1)
-    scale = max(float(np.max(np.abs(x), initial=0.0)), 1e-6)
-    for _ in range(max(1, iterations)):
-        base = simulate_dynamic(model, Uq, state=State(x=x, h=h, z=z)).reshape(-1)
-        eps = 1e-6 * max(scale, 1.0)
-        J = np.empty((base.size, model.order))
-        for i in range(model.order):
-            xi = x.copy()
-            xi[i] += eps
-            J[:, i] = (simulate_dynamic(model, Uq, state=State(x=xi, h=h, z=z)).reshape(-1) - base) / eps
-        s = np.linalg.svd(J, compute_uv=False)
-        lam = ridge * float(s[0] ** 2) if s.size and s[0] > 0 else ridge
-        step = np.linalg.solve(J.T @ J + lam * np.eye(model.order), J.T @ (target - base))
-        x = x + step
-        scale = max(float(np.max(np.abs(x), initial=0.0)), 1e-6)
-    return State(x=x, h=h, z=z)
+
+    def split(p: FloatArray) -> State:
+        return State(x=p[:m].copy(), h=p[m:].copy() if with_h else h, z=z)
+
+    def outputs(p: FloatArray) -> FloatArray:
+        return simulate_dynamic(model, Uq, state=split(p)).reshape(-1)
+
+    p = np.concatenate([x, h]) if with_h else x
+    blocks = [slice(0, m), slice(m, n_par)]
+
+    def sensitivity(p: FloatArray, base: FloatArray) -> tuple[FloatArray, FloatArray]:
+        J = np.empty((base.size, n_par))
+        for block in blocks:
+            eps = 1e-6 * max(float(np.max(np.abs(p[block]), initial=0.0)), 1.0)
+            for i in range(block.start, block.stop):
+                pi = p.copy()
+                pi[i] += eps
+                J[:, i] = (outputs(pi) - base) / eps
+        JtJ = J.T @ J
+        top = float(np.linalg.eigvalsh(JtJ)[-1])  # the largest squared singular value of J
+        return J, JtJ + (ridge * top if top > 0 else ridge) * np.eye(n_par)
+
+    base = outputs(p)
+    cost = float(np.sum((target - base) ** 2))
+    budget = max(1, (10 if with_h else 2) if iterations is None else iterations)
+    sens: tuple[FloatArray, FloatArray] | None = None
+    fresh = False
+    while True:
+        if sens is None:
+            if budget == 0:
+                break
+            sens, fresh, budget = sensitivity(p, base), True, budget - 1
+        J, normal = sens
+        step = np.linalg.solve(normal, J.T @ (target - base))
+        for _halving in range(10):
+            trial = p + step
+            new = outputs(trial)
+            new_cost = float(np.sum((target - new) ** 2))
+            if new_cost <= cost:
+                break
+            step = 0.5 * step
+        else:  # no descent along this step: with a fresh sensitivity p is a minimum, else take a fresh one
+            if fresh:
+                break
+            sens = None
+            continue
+        moved = float(np.max(np.abs(trial - p)))
+        p, base, cost, old, fresh = trial, new, new_cost, cost, False
+        if moved <= 1e-12 * max(float(np.max(np.abs(p))), 1.0) or old - cost <= 1e-12 * old:
+            break
+        if cost > 0.25 * old:  # slow progress: the sensitivity has changed, take it again (else keep it: cheap steps)
+            sens = None
+    return split(p)

@@ -53,7 +53,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "mbwpipe"
 LAYERS: dict[str, tuple[str, ...]] = {
     "top": ("", "cli", "__main__"),
     "stages": ("identify", "compensate", "_compensator", "streaming", "evaluate", "diagnose.*", "view", "reports",
-               "figures", "characterize", "ingest", "scenario", "blind", "sweep"),
+               "figures", "characterize", "ingest", "scenario", "blind", "sweep", "predict"),
     "formats, rig and signals": ("formats.*", "rig", "effects", "augmented", "paths", "protocols", "references"),
     "model and numerics": ("model", "dynamics", "_kernels", "_stream", "_jit", "_lsq", "_filters", "_preview", "_scoring",
                            "_frequency"),

@@ -16,11 +16,13 @@ Column convention (all three formats)
   the columns, or a plain 2-D array whose columns are named by ``columns``.
 
 The number of inputs and outputs comes from the data; the file stem names
-the experiment.
+the experiment.  :func:`lab_csv` writes a CSV file of this convention (V, µm,
+s, floats at full precision), which reads back as it was written.
 """
 
 from __future__ import annotations
 
+import io
 import os
 import re
 from collections.abc import Callable, Mapping, Sequence
@@ -31,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import FormatError, InputError
+from .recording import Recording
 
 FloatArray = NDArray[np.float64]
 
@@ -337,3 +340,62 @@ def read_lab_file(path: str | os.PathLike[str], opts: LabOptions | None = None) 
     if suffix in (".npz", ".npy"):
         return _read_numpy(p, opts)
     raise FormatError(f"{p}: unknown lab file type {suffix!r} (known: {', '.join(SUFFIXES)})")
+
+
+def lab_csv(t: FloatArray, U: FloatArray, Y: FloatArray, inputs: Sequence[str], outputs: Sequence[str]) -> bytes:
+    """The text of one experiment as a CSV file of the convention: a header ``t,u_<input>...,y_<output>...``.
+
+    Parameters
+    ----------
+    t : ndarray, shape (N,)
+        Times, s.
+    U : ndarray, shape (N, k)
+        Inputs, V.
+    Y : ndarray, shape (N, n)
+        Outputs, µm.
+    inputs, outputs : sequence of str
+        Names of the k inputs and n outputs.
+
+    Returns
+    -------
+    bytes
+        UTF-8 CSV text, one row per sample, floats at full precision (``repr``): :func:`read_lab_file`
+        reads back the same numbers.
+
+    Raises
+    ------
+    InputError
+        Shapes that do not match the times and the names.
+    """
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    U = np.asarray(U, dtype=np.float64)
+    Y = np.asarray(Y, dtype=np.float64)
+    if U.shape != (t.size, len(inputs)) or Y.shape != (t.size, len(outputs)):
+        raise InputError(f"need U ({t.size}, {len(inputs)}) and Y ({t.size}, {len(outputs)}), got {U.shape}, {Y.shape}")
+    buf = io.StringIO()
+    buf.write(",".join(["t", *(f"u_{x}" for x in inputs), *(f"y_{y}" for y in outputs)]) + "\n")
+    for row in np.column_stack([t, U, Y]).tolist():
+        buf.write(",".join(map(repr, row)) + "\n")
+    return buf.getvalue().encode()
+
+
+def recording_csvs(recording: Recording, directory: str | os.PathLike[str]) -> list[tuple[Path, bytes]]:
+    """Each experiment of a recording as a CSV file of the convention, named after it: ``DIR/<experiment>.csv``.
+
+    Parameters
+    ----------
+    recording : Recording
+        The recording (inputs in V, outputs in µm).
+    directory : path-like
+        The folder of the files.
+
+    Returns
+    -------
+    list of (pathlib.Path, bytes)
+        Each file and its text (:func:`lab_csv`), in the recording's order, for the caller to write
+        (all or none, as the stages write several files); ingesting them gives the
+        recording's experiments again.
+    """
+    folder = Path(directory)
+    return [(folder / f"{e.name}.csv", lab_csv(e.t, e.U, e.Y, recording.inputs, recording.outputs))
+            for e in recording.experiments]

@@ -10,7 +10,8 @@ Layout of format ``mbwpipe.recording`` version 1
   text), ``mbwpipe_version``, ``source`` (``simulated`` or ``lab``), ``seed``
   (text, empty if none), ``inputs`` and ``outputs`` (JSON lists of names),
   (``source`` is ``command`` for compensator commands exported for a real
-  rig: their ``y`` is the model's prediction),
+  rig: their ``y`` is the model's prediction; ``model`` for a prediction of
+  ``mbwpipe predict``: a recording's inputs, the model's outputs),
   ``provenance`` (JSON object).
 - One metadata record ``mbwpipe.experiment`` per experiment, in order:
   ``name``, ``n_samples``, ``excited`` (JSON list of input names), ``kind``,
@@ -61,7 +62,8 @@ uint32 n_columns
 float64[] t           # time of each sample, s
 float64[] values      # row-major, len(t) x n_columns
 """
-SOURCES = ("simulated", "lab", "command")  # command: computed for a real rig, y = model prediction
+SOURCES = ("simulated", "lab", "command", "model")  # command: computed for a real rig, y = model prediction;
+# model: a recording's inputs with the outputs a model predicts for them (mbwpipe predict)
 _CDR_HEADER = b"\x00\x01\x00\x00"  # CDR, little endian
 
 FloatArray = NDArray[np.float64]
@@ -173,9 +175,10 @@ class Recording:
         Names of the k inputs (V) and n outputs (µm), shared by all experiments.
     experiments : tuple of Experiment
         At least one, with distinct names.
-    source : {"simulated", "lab", "command"}
+    source : {"simulated", "lab", "command", "model"}
         Where the data come from (``command``: compensator commands exported
-        for a real rig, whose outputs are the model's prediction).
+        for a real rig, whose outputs are the model's prediction; ``model``: a
+        recording's inputs and the outputs a model predicts for them).
     seed : int or None
         Seed of a simulated recording.
     provenance : dict
