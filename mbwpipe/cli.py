@@ -637,10 +637,11 @@ def predict(
         write_recording(tmp, pred)
         write_all_atomic(files)
     scored = f"samples {initial_samples} on" if initial_samples else "all samples"
-    rms = ", ".join(f"{name} {v:.4g}" for name, v in zip(pred.outputs, res.mean_rms_um))
-    typer.echo(f"{output}: {len(pred.experiments)} experiments predicted"
-               + (f" (and {csv}/*.csv)" if csv is not None else "")
-               + f"; RMS error over {scored}, mean over experiments: {rms} µm (mean {res.overall_rms_um:.4g} µm)")
+    per = ", ".join(f"{name} {rms:.4g} µm (mean error {mean:+.4g} µm)"
+                    for name, rms, mean in zip(pred.outputs, res.mean_rms_um, res.mean_error_um))
+    typer.echo(f"{output}: {len(pred.experiments)} experiments predicted" + (f", and {csv}/*.csv" if csv else "")
+               + f"; RMS error over {scored}, averaged over the experiments: {per}"
+               + (f"; over the outputs {res.overall_rms_um:.4g} µm" if len(pred.outputs) > 1 else ""))
 
 
 @app.command()

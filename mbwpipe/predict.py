@@ -50,11 +50,15 @@ class ExperimentError:
     rms_um : tuple of float
         RMS of measured minus predicted output over the samples from ``first_sample`` on, µm, per output in
         the recording's order.
+    mean_um : tuple of float
+        The mean of measured minus predicted output over the same samples, µm: a sensor offset the model
+        does not hold shows here.
     """
 
     experiment: str
     first_sample: int
     rms_um: tuple[float, ...]
+    mean_um: tuple[float, ...]
 
 
 @dataclass(frozen=True)
@@ -77,6 +81,11 @@ class PredictResult:
     def mean_rms_um(self) -> tuple[float, ...]:
         """Per output, the experiments' RMS errors averaged over the experiments, µm (the benchmark's mean)."""
         return tuple(float(v) for v in np.mean([e.rms_um for e in self.errors], axis=0))
+
+    @property
+    def mean_error_um(self) -> tuple[float, ...]:
+        """Per output, the experiments' mean errors averaged over the experiments, µm."""
+        return tuple(float(v) for v in np.mean([e.mean_um for e in self.errors], axis=0))
 
     @property
     def overall_rms_um(self) -> float:
@@ -111,9 +120,9 @@ def _check_period(e: Experiment, model: DynamicModel) -> None:
     radius = float(np.max(np.abs(model.poles)))
     if radius > 0 and PERIODS * e.n_samples * math.log(radius) > math.log(SETTLED):
         need = math.ceil(math.log(SETTLED) / (PERIODS * math.log(radius)))
-        raise InputError(f"experiment {e.name}: {e.n_samples} samples are too short a period for periodic: the "
-                         f"slowest pole (modulus {radius:.6g}) needs periods of at least {need} samples to settle "
-                         f"within {PERIODS} periods")
+        raise InputError(f"experiment {e.name}: {e.n_samples} samples are too short a period for a periodic "
+                         f"prediction: the slowest pole (modulus {radius:.6g}) needs periods of at least {need} "
+                         f"samples to settle within {PERIODS} periods")
 
 
 def check(recording: Recording, model: DynamicModel, *, initial_samples: int | None = None,
@@ -142,11 +151,11 @@ def check(recording: Recording, model: DynamicModel, *, initial_samples: int | N
     _order(recording.inputs, model.inputs, "inputs")
     _order(recording.outputs, model.outputs, "outputs")
     if initial_samples is not None and initial_samples < 1:
-        raise InputError(f"initial_samples must be at least 1, got {initial_samples}")
+        raise InputError(f"the initial samples must be at least 1, got {initial_samples}")
     for e in recording.experiments:
         if initial_samples is not None and initial_samples >= e.n_samples:
-            raise InputError(f"experiment {e.name}: {e.n_samples} samples, initial_samples={initial_samples} "
-                             "leaves none to predict")
+            raise InputError(f"experiment {e.name}: {e.n_samples} samples; the first {initial_samples} for the "
+                             "initial state leave none to predict")
         if model.order:
             _check_time(e, model)
         if periodic:
@@ -209,9 +218,10 @@ def predict(recording: Recording, model: DynamicModel, *, initial_samples: int |
             state = estimate_state(model, U, e.Y[:initial_samples, jo], initial_samples, start=state,
                                    hysteresis=True)
         Y = simulate_dynamic(model, U, state=state)[:, back]
-        rms = np.sqrt(np.mean((e.Y[first:] - Y[first:]) ** 2, axis=0))
+        err = e.Y[first:] - Y[first:]
+        rms, mean = np.sqrt(np.mean(err**2, axis=0)), np.mean(err, axis=0)
         experiments.append(Experiment(e.name, e.t, e.U, Y, excited=e.excited, kind=e.kind, info=e.info, R=e.R))
-        errors.append(ExperimentError(e.name, first, tuple(float(v) for v in rms)))
+        errors.append(ExperimentError(e.name, first, tuple(float(v) for v in rms), tuple(float(v) for v in mean)))
     provenance = {"stage": "predict", "mbwpipe_version": __version__,
                   "model": {"structure": model.structure, "order": model.order},
                   "initial_samples": initial_samples, "periodic": periodic, "recording_source": recording.source}

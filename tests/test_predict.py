@@ -98,7 +98,7 @@ def test_what_cannot_be_predicted_is_refused():
     with pytest.raises(InputError, match="non-uniform"):
         predict(Recording(model.inputs, model.outputs, (Experiment("gap", t, rec.experiments[0].U,
                                                                    rec.experiments[0].Y),)), model)
-    with pytest.raises(InputError, match="leaves none"):
+    with pytest.raises(InputError, match="leave none"):
         predict(rec, model, initial_samples=200)
     slow = DynamicModel(**{**model.__dict__, "A": np.diag(np.full(model.order, 0.999))})
     with pytest.raises(InputError, match="too short a period"):
@@ -147,7 +147,7 @@ def test_the_command_writes_a_recording_and_csv_files_that_ingest_again(files):
 @pytest.mark.parametrize("change, message", [
     ({"inputs": ("a", "y")}, "inputs"),
     ({"sample_time_s": 1 / 6000}, "sample time"),
-    ({}, "leaves none"),
+    ({}, "leave none"),
 ])
 def test_the_command_refuses_in_one_line_and_writes_nothing(files, change, message):
     tmp, _ = files
