@@ -323,6 +323,64 @@ def identify(
 
 
 @app.command()
+@_guard("predict")
+def predict(
+    recording: Annotated[Path, typer.Argument(help="Recording (.mcap) whose inputs (V) to predict for; its "
+                                              "measured outputs (µm) score the prediction.")],
+    params_file: Annotated[Path, typer.Option("--params", help="The model (.json): static, or with linear "
+                                              "dynamics (its sample time must be the recording's).")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Prediction to write (.mcap, source model).")],
+    csv: Annotated[Path | None, typer.Option("--csv", help="Also write each experiment as DIR/<experiment>.csv "
+                                             "(t in s, u_<input> in V, y_<output> in µm), as ingest reads it.")
+                   ] = None,
+    initial_samples: Annotated[int | None, typer.Option(
+        "--initial-samples", help="Estimate each experiment's initial state from its first N measured samples "
+                                  "(nothing else of the measured output is used); the error is scored after "
+                                  "them.")] = None,
+    periodic: Annotated[bool, typer.Option("--periodic", help="Each experiment is one period of a periodic "
+                                           "input: predict the periodic steady state (refined by "
+                                           "--initial-samples). Default: from rest.")] = False,
+    quiet: Quiet = False,
+) -> None:
+    """The model's outputs for a recording's inputs, and their RMS error against the measured outputs."""
+    from ._io import atomic_path, file_provenance, write_all_atomic
+    from .formats.lab import recording_csvs
+    from .formats.params import read_params_file
+    from .formats.recording import read_recording, write_recording
+    from .predict import check
+    from .predict import predict as run
+
+    _distinct_output(output, recording, params_file)
+    if csv is not None and csv.exists() and not csv.is_dir():
+        raise InputError(f"--csv needs a directory; {csv} is a file")
+    rec = read_recording(recording)
+    model = read_params_file(params_file).model
+    check(rec, model, initial_samples=initial_samples, periodic=periodic)
+    files = recording_csvs(rec, csv) if csv is not None else []
+    for path, _ in files:
+        _distinct_output(path, recording, params_file)
+    if output.resolve() in {path.resolve() for path, _ in files}:
+        raise InputError(f"--output {output} is also one of the --csv files")
+    with Reporter(quiet=quiet) as say:
+        say(f"{len(rec.experiments)} experiments, {model.structure} model of order {model.order}"
+            + (", periodic" if periodic else "") + (f", state from {initial_samples} samples" if initial_samples
+                                                    else ""))
+        res = run(rec, model, initial_samples=initial_samples, periodic=periodic)
+    pred = dataclasses.replace(res.recording, provenance=res.recording.provenance
+                               | file_provenance(recording=recording, params=params_file))
+    files = recording_csvs(pred, csv) if csv is not None else []
+    with atomic_path(output) as tmp:  # the recording and the CSV files together or not at all
+        write_recording(tmp, pred)
+        write_all_atomic(files)
+    scored = f"samples {initial_samples} on" if initial_samples else "all samples"
+    per = ", ".join(f"{name} {rms:.4g} µm (mean error {mean:+.4g} µm)"
+                    for name, rms, mean in zip(pred.outputs, res.mean_rms_um, res.mean_error_um))
+    typer.echo(f"{output}: {len(pred.experiments)} experiments predicted" + (f", and {csv}/*.csv" if csv else "")
+               + f"; RMS error over {scored}, averaged over the experiments: {per}"
+               + (f"; over the outputs {res.overall_rms_um:.4g} µm" if len(pred.outputs) > 1 else ""))
+
+
+@app.command()
 @_guard("compensate")
 def compensate(
     params_file: Annotated[Path, typer.Argument(metavar="PARAMS", help="Parameter file (.json) from identify.")],
@@ -584,64 +642,6 @@ def diagnose(
     named = "; ".join(found) if found else v["effect"]
     typer.echo(f"{output}: verdict {named}; held-out RMS {o['rms_before_um']:.4f} -> "
                f"{o['rms_after_um']:.4f} µm (shrinkage {100 * o['shrinkage']:.0f} %)")
-
-
-@app.command()
-@_guard("predict")
-def predict(
-    recording: Annotated[Path, typer.Argument(help="Recording (.mcap) whose inputs (V) to predict for; its "
-                                              "measured outputs (µm) score the prediction.")],
-    params_file: Annotated[Path, typer.Option("--params", help="The model (.json): static, or with linear "
-                                              "dynamics (its sample time must be the recording's).")],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Prediction to write (.mcap, source model).")],
-    csv: Annotated[Path | None, typer.Option("--csv", help="Also write each experiment as DIR/<experiment>.csv "
-                                             "(t in s, u_<input> in V, y_<output> in µm), as ingest reads it.")
-                   ] = None,
-    initial_samples: Annotated[int | None, typer.Option(
-        "--initial-samples", help="Estimate each experiment's initial state from its first N measured samples "
-                                  "(nothing else of the measured output is used); the error is scored after "
-                                  "them.")] = None,
-    periodic: Annotated[bool, typer.Option("--periodic", help="Each experiment is one period of a periodic "
-                                           "input: predict the periodic steady state (refined by "
-                                           "--initial-samples). Default: from rest.")] = False,
-    quiet: Quiet = False,
-) -> None:
-    """The model's outputs for a recording's inputs, and their RMS error against the measured outputs."""
-    from ._io import atomic_path, file_provenance, write_all_atomic
-    from .formats.lab import recording_csvs
-    from .formats.params import read_params_file
-    from .formats.recording import read_recording, write_recording
-    from .predict import check
-    from .predict import predict as run
-
-    _distinct_output(output, recording, params_file)
-    if csv is not None and csv.exists() and not csv.is_dir():
-        raise InputError(f"--csv needs a directory; {csv} is a file")
-    rec = read_recording(recording)
-    model = read_params_file(params_file).model
-    check(rec, model, initial_samples=initial_samples, periodic=periodic)
-    files = recording_csvs(rec, csv) if csv is not None else []
-    for path, _ in files:
-        _distinct_output(path, recording, params_file)
-    if output.resolve() in {path.resolve() for path, _ in files}:
-        raise InputError(f"--output {output} is also one of the --csv files")
-    with Reporter(quiet=quiet) as say:
-        say(f"{len(rec.experiments)} experiments, {model.structure} model of order {model.order}"
-            + (", periodic" if periodic else "") + (f", state from {initial_samples} samples" if initial_samples
-                                                    else ""))
-        res = run(rec, model, initial_samples=initial_samples, periodic=periodic)
-    pred = dataclasses.replace(res.recording, provenance=res.recording.provenance
-                               | file_provenance(recording=recording, params=params_file))
-    files = recording_csvs(pred, csv) if csv is not None else []
-    with atomic_path(output) as tmp:  # the recording and the CSV files together or not at all
-        write_recording(tmp, pred)
-        write_all_atomic(files)
-    scored = f"samples {initial_samples} on" if initial_samples else "all samples"
-    per = ", ".join(f"{name} {rms:.4g} µm (mean error {mean:+.4g} µm)"
-                    for name, rms, mean in zip(pred.outputs, res.mean_rms_um, res.mean_error_um))
-    typer.echo(f"{output}: {len(pred.experiments)} experiments predicted" + (f", and {csv}/*.csv" if csv else "")
-               + f"; RMS error over {scored}, averaged over the experiments: {per}"
-               + (f"; over the outputs {res.overall_rms_um:.4g} µm" if len(pred.outputs) > 1 else ""))
 
 
 @app.command()

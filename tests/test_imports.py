@@ -302,7 +302,7 @@ def test_help_loads_no_numerics():
     from mbwpipe.cli import app
 
     commands = sorted(typer.main.get_command(app).commands)  # type: ignore[attr-defined]
-    assert {"characterize", "identify", "compensate", "evaluate", "diagnose", "blind", "sweep", "view"} <= set(commands)
+    assert {"characterize", "identify", "compensate", "evaluate", "diagnose", "blind", "sweep", "view", "predict"} <= set(commands)
     for command in commands:
         assert _loaded_after(run.format(f", '{command}', '--help'")) == set(), command
     as_module = "import runpy, sys\nsys.argv = ['mbwpipe', '--help']\ntry:\n    runpy.run_module('mbwpipe', run_name='__main__')\nexcept SystemExit as e:\n    assert e.code == 0, e.code"
