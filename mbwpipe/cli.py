@@ -344,7 +344,7 @@ def predict(
 ) -> None:
     """The model's outputs for a recording's inputs, and their RMS error against the measured outputs."""
     from ._io import atomic_path, file_provenance, write_all_atomic
-    from .formats.lab import recording_csvs
+    from .formats.lab import lab_csv_path, recording_csvs
     from .formats.params import read_params_file
     from .formats.recording import read_recording, write_recording
     from .predict import check
@@ -356,10 +356,10 @@ def predict(
     rec = read_recording(recording)
     model = read_params_file(params_file).model
     check(rec, model, initial_samples=initial_samples, periodic=periodic)
-    files = recording_csvs(rec, csv) if csv is not None else []
-    for path, _ in files:
+    csv_paths = [lab_csv_path(csv, e.name) for e in rec.experiments] if csv is not None else []
+    for path in csv_paths:
         _distinct_output(path, recording, params_file)
-    if output.resolve() in {path.resolve() for path, _ in files}:
+    if output.resolve() in {path.resolve() for path in csv_paths}:
         raise InputError(f"--output {output} is also one of the --csv files")
     with Reporter(quiet=quiet) as say:
         say(f"{len(rec.experiments)} experiments, {model.structure} model of order {model.order}"

@@ -88,6 +88,20 @@ def test_estimate_state_matches_the_first_samples_and_predicts_the_rest() -> Non
     assert np.max(np.abs(estimated - measured)) < 1e-3 * np.max(np.abs(from_rest - measured))
 
 
+def test_estimate_state_estimates_the_hysteresis_state_when_asked_and_for_a_static_model() -> None:
+    rng = np.random.default_rng(7)
+    model = _feedback(rng)
+    U = rng.normal(size=(1024, 2)) * 20
+    truth = State(x=rng.normal(size=model.order), h=np.array([0.8, -0.5]))
+    measured = simulate_dynamic(model, U, state=truth)
+    estimated = estimate_state(model, U, measured, 100, hysteresis=True)
+    np.testing.assert_allclose(simulate_dynamic(model, U, state=estimated), measured, rtol=0, atol=1e-8)
+    static = DynamicModel.static(P)
+    measured = simulate_dynamic(static, U, state=State(x=np.zeros(0), h=np.array([1.5, -0.8])))
+    h0 = estimate_state(static, U, measured, 50).h
+    np.testing.assert_allclose(h0, [1.5, -0.8], atol=1e-8)
+
+
 def test_unstable_or_inconsistent_models_are_refused() -> None:
     rng = np.random.default_rng(6)
     good = _cascade(rng)

@@ -379,6 +379,23 @@ def lab_csv(t: FloatArray, U: FloatArray, Y: FloatArray, inputs: Sequence[str], 
     return buf.getvalue().encode()
 
 
+def lab_csv_path(directory: str | os.PathLike[str], experiment: str) -> Path:
+    """The CSV file of an experiment in a folder, named after it: ``DIR/<experiment>.csv`` (its stem names it again).
+
+    Parameters
+    ----------
+    directory : path-like
+        The folder.
+    experiment : str
+        The experiment's name.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    return Path(directory) / f"{experiment}.csv"
+
+
 def recording_csvs(recording: Recording, directory: str | os.PathLike[str]) -> list[tuple[Path, bytes]]:
     """Each experiment of a recording as a CSV file of the convention, named after it: ``DIR/<experiment>.csv``.
 
@@ -396,6 +413,5 @@ def recording_csvs(recording: Recording, directory: str | os.PathLike[str]) -> l
         (all or none, as the stages write several files); ingesting them gives the
         recording's experiments again.
     """
-    folder = Path(directory)
-    return [(folder / f"{e.name}.csv", lab_csv(e.t, e.U, e.Y, recording.inputs, recording.outputs))
+    return [(lab_csv_path(directory, e.name), lab_csv(e.t, e.U, e.Y, recording.inputs, recording.outputs))
             for e in recording.experiments]
