@@ -16,6 +16,7 @@ first N (all samples without ``initial_samples``), µm: the figure of the fine s
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -220,7 +221,7 @@ def predict(recording: Recording, model: DynamicModel, *, initial_samples: int |
         Y = simulate_dynamic(model, U, state=state)[:, back]
         err = e.Y[first:] - Y[first:]
         rms, mean = np.sqrt(np.mean(err**2, axis=0)), np.mean(err, axis=0)
-        experiments.append(Experiment(e.name, e.t, e.U, Y, excited=e.excited, kind=e.kind, info=e.info, R=e.R))
+        experiments.append(dataclasses.replace(e, Y=Y))  # the same experiment, every field but Y kept
         errors.append(ExperimentError(e.name, first, tuple(float(v) for v in rms), tuple(float(v) for v in mean)))
     provenance = {"stage": "predict", "mbwpipe_version": __version__,
                   "model": {"structure": model.structure, "order": model.order},
