@@ -55,7 +55,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "mbwpipe"
 LAYERS: dict[str, tuple[str, ...]] = {
     "top": ("", "cli", "__main__"),
     "stages": ("identify", "compensate", "_compensator", "streaming", "evaluate", "diagnose.*", "view", "reports",
-               "figures", "characterize", "ingest", "scenario", "blind", "sweep"),
+               "figures", "characterize", "ingest", "scenario", "blind", "sweep", "predict"),
     "formats, rig and signals": ("formats.*", "rig", "effects", "augmented", "paths", "protocols", "references"),
     "model and numerics": ("model", "dynamics", "_kernels", "_stream", "_jit", "_lsq", "_filters", "_preview",
                            "_stable_inverse", "_scoring", "_frequency", "_periods", "_dynfit"),
@@ -304,7 +304,7 @@ def test_help_loads_no_numerics():
     from mbwpipe.cli import app
 
     commands = sorted(typer.main.get_command(app).commands)  # type: ignore[attr-defined]
-    assert {"characterize", "identify", "compensate", "evaluate", "diagnose", "blind", "sweep", "view"} <= set(commands)
+    assert {"characterize", "identify", "compensate", "evaluate", "diagnose", "blind", "sweep", "view", "predict"} <= set(commands)
     for command in commands:
         assert _loaded_after(run.format(f", '{command}', '--help'")) == set(), command
     as_module = "import runpy, sys\nsys.argv = ['mbwpipe', '--help']\ntry:\n    runpy.run_module('mbwpipe', run_name='__main__')\nexcept SystemExit as e:\n    assert e.code == 0, e.code"

@@ -16,7 +16,8 @@ Column convention (all three formats)
   the columns, or a plain 2-D array whose columns are named by ``columns``.
 
 The number of inputs and outputs comes from the data; the file stem names
-the experiment.
+the experiment.  :func:`lab_csv` writes a CSV file of this convention (V, µm,
+s, floats at full precision), which reads back as it was written.
 
 Periodic arrays (:func:`read_periodic_arrays`)
 ----------------------------------------------
@@ -31,6 +32,7 @@ leading ``u_``.
 
 from __future__ import annotations
 
+import io
 import os
 import re
 from collections.abc import Callable, Mapping, Sequence
@@ -42,6 +44,7 @@ from numpy.typing import NDArray
 
 from .._choices import ArraySplit
 from ..errors import FormatError, InputError
+from .recording import Recording
 
 FloatArray = NDArray[np.float64]
 
@@ -436,3 +439,76 @@ def read_periodic_arrays(u_path: str | os.PathLike[str], y_path: str | os.PathLi
             e = _columns_from_table(cols, up, opts)
             out.append(LabExperiment(name, e.t, e.U, e.Y, e.inputs, e.outputs, period_samples=N))
     return out
+def lab_csv(t: FloatArray, U: FloatArray, Y: FloatArray, inputs: Sequence[str], outputs: Sequence[str]) -> bytes:
+    """The text of one experiment as a CSV file of the convention: a header ``t,u_<input>...,y_<output>...``.
+
+    Parameters
+    ----------
+    t : ndarray, shape (N,)
+        Times, s.
+    U : ndarray, shape (N, k)
+        Inputs, V.
+    Y : ndarray, shape (N, n)
+        Outputs, µm.
+    inputs, outputs : sequence of str
+        Names of the k inputs and n outputs.
+
+    Returns
+    -------
+    bytes
+        UTF-8 CSV text, one row per sample, floats at full precision (``repr``): :func:`read_lab_file`
+        reads back the same numbers.
+
+    Raises
+    ------
+    InputError
+        Shapes that do not match the times and the names.
+    """
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    U = np.asarray(U, dtype=np.float64)
+    Y = np.asarray(Y, dtype=np.float64)
+    if U.shape != (t.size, len(inputs)) or Y.shape != (t.size, len(outputs)):
+        raise InputError(f"need U ({t.size}, {len(inputs)}) and Y ({t.size}, {len(outputs)}), got {U.shape}, {Y.shape}")
+    buf = io.StringIO()
+    buf.write(",".join(["t", *(f"u_{x}" for x in inputs), *(f"y_{y}" for y in outputs)]) + "\n")
+    for row in np.column_stack([t, U, Y]).tolist():
+        buf.write(",".join(map(repr, row)) + "\n")
+    return buf.getvalue().encode()
+
+
+def lab_csv_path(directory: str | os.PathLike[str], experiment: str) -> Path:
+    """The CSV file of an experiment in a folder, named after it: ``DIR/<experiment>.csv`` (its stem names it again).
+
+    Parameters
+    ----------
+    directory : path-like
+        The folder.
+    experiment : str
+        The experiment's name.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    return Path(directory) / f"{experiment}.csv"
+
+
+def recording_csvs(recording: Recording, directory: str | os.PathLike[str]) -> list[tuple[Path, bytes]]:
+    """Each experiment of a recording as a CSV file of the convention, named after it: ``DIR/<experiment>.csv``.
+
+    Parameters
+    ----------
+    recording : Recording
+        The recording (inputs in V, outputs in µm).
+    directory : path-like
+        The folder of the files.
+
+    Returns
+    -------
+    list of (pathlib.Path, bytes)
+        Each file and its text (:func:`lab_csv`), in the recording's order, for the caller to write
+        (all or none, as the stages write several files); ingesting them gives the
+        recording's experiments again.
+    """
+    return [(lab_csv_path(directory, e.name), lab_csv(e.t, e.U, e.Y, recording.inputs, recording.outputs))
+            for e in recording.experiments]
