@@ -14,6 +14,7 @@ LoopName = Literal["exact", "previous"]  # mbwpipe.compensate: how the loop U ->
 BaselineName = Literal["linear", "inverse-d", "none"]  # compensators that need no hysteresis model, or none
 OnSaturation = Literal["warn", "stop"]  # mbwpipe.compensate: a command beyond the amplifier limit
 Method = Literal["auto", "staged", "joint"]  # mbwpipe.identify
+Structure = Literal["auto", "static", "cascade", "feedback"]  # mbwpipe.identify: hysteresis with or without dynamics
 InitialState = Literal["auto", "zero", "rest", "fit"]  # mbwpipe.identify: the hysteresis state at a record's start
 ArraySplit = Literal["realisation", "period"]  # mbwpipe.ingest: one experiment per realisation, or per period
 Campaign = Literal["single", "compound"]  # mbwpipe.scenario: blind campaigns

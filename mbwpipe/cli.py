@@ -24,7 +24,7 @@ from typer.core import TyperGroup, TyperOption
 
 from . import _threads
 
-from ._choices import ArraySplit, BaselineName, Campaign, CompensatorName, InitialState, LoopName, Method, OnSaturation, SolverName
+from ._choices import ArraySplit, BaselineName, Campaign, CompensatorName, InitialState, LoopName, Method, OnSaturation, SolverName, Structure
 from ._progress import Reporter
 from ._version import __version__
 from .errors import InputError, MbwpipeError
@@ -327,13 +327,21 @@ def identify(
     ] = "auto",
     max_nfev: Annotated[int, typer.Option("--max-nfev", help="Evaluation budget of each nonlinear fit.")] = 2000,
     max_seconds: Annotated[
-        float | None, typer.Option("--max-seconds", help="Wall-clock budget, s: fits stop at their best point then.")
+        float | None, typer.Option("--max-seconds", help="Wall-clock budget, s: fits stop at their best point then "
+                                            "(default: none for the static model, 1200 s with dynamics).")
     ] = None,
     solver: Annotated[SolverName, typer.Option("--solver", help="lm (own Levenberg-Marquardt) or trf (scipy).")
                       ] = "lm",
+    structure: Annotated[Structure, typer.Option("--structure", help="static (the paper's model), cascade "
+                         "(hysteresis, then linear dynamics), feedback (hysteresis inside the dynamics' loop), or "
+                         "auto (static unless it explains less than 90 % of some output's variance and the "
+                         "recording has periodic multisines: then the dynamic structure that predicts held-out "
+                         "records best).")] = "auto",
+    order: Annotated[int | None, typer.Option("--order", min=1, max=200, help="States of the linear dynamics "
+                     "(default: chosen on held-out training records).")] = None,
     quiet: Quiet = False,
 ) -> None:
-    """Identify the multivariable Bouc-Wen model (D, A, B, Gamma) from a recording."""
+    """Identify the Bouc-Wen model (D, A, B, Gamma) of a recording, with linear dynamics where the data need them."""
     from .formats.params import save_params
     from .formats.recording import read_recording
     from .identify import IdentifyOptions, parameter_file, share_pct
@@ -345,10 +353,19 @@ def identify(
         rec = rec.select(_csv(inputs), _csv(outputs))
     opts = IdentifyOptions(method=method, experiments=_csv(experiments), decimate=decimate, offsets=offsets,
                            initial_state=initial_state, max_nfev=max_nfev, max_seconds=max_seconds,
-                           solver=solver)
+                           solver=solver, structure=structure, order=order)
     with Reporter(quiet=quiet) as say:
         res = run(rec, opts, progress=say)
     save_params(output, parameter_file(res, rec, opts, recording_file=recording))
+    if res.dynamics is not None:
+        for warning in res.fit["warnings"]:
+            typer.echo(f"mbwpipe identify: warning: {_spelt(warning)}", err=True)
+        shares = ", ".join(f"{out} {share_pct(v)} %" for out, v in res.explained.items() if v is not None)
+        val = res.stages[0]["validation_um"].get(res.dynamics.structure, {})
+        val_txt = (", held-out RMS " + ", ".join(f"{v:.4g}" for v in val.values()) + " µm per level") if val else ""
+        typer.echo(f"{output}: {res.dynamics.n_outputs}x{res.dynamics.n_inputs} {res.dynamics.structure} model, "
+                   f"order {res.dynamics.order}, variance explained {shares}{val_txt}")
+        return
     tr = res.fit["transfers"]
     direct = [tr[key]["rms_pct"] for key in res.fit["direct_transfers"] if key in tr and tr[key]["rms_pct"]]
     worst_um = max((v["rms_um"] for v in tr.values()), default=None)

@@ -590,3 +590,46 @@ def estimate_state(model: DynamicModel, U: ArrayLike, Y: ArrayLike, n_samples: i
         if cost > 0.25 * old:  # slow progress: the sensitivity has changed, take it again (else keep it: cheap steps)
             sens = None
     return split(p)
+
+
+#: The periods :func:`periodic_state` simulates at most in :func:`predict_outputs`.
+PREDICT_PERIODS = 50
+
+
+def predict_outputs(model: DynamicModel, U: ArrayLike, Y: ArrayLike | None = None, *,
+                    initial_samples: int | None = None, periodic: bool = False) -> FloatArray:
+    """The model's outputs for one record: from rest, from the periodic steady state, refined on first samples.
+
+    The prediction of :doc:`predict` and of the benchmark's figure: with ``periodic`` the record is one period of
+    a periodic input and the start is its periodic steady state (:func:`periodic_state`); with
+    ``initial_samples`` the start (linear and hysteresis states) is then estimated from the first
+    ``initial_samples`` measured outputs (:func:`estimate_state`), which is all of ``Y`` that is used.
+
+    Parameters
+    ----------
+    model : DynamicModel
+    U : array_like, shape (N, k)
+        Inputs, V.
+    Y : array_like, shape (N, n), optional
+        Measured outputs, µm (needed with ``initial_samples``).
+    initial_samples : int, optional
+    periodic : bool, optional
+
+    Returns
+    -------
+    ndarray, shape (N, n)
+        Outputs, µm.
+
+    Raises
+    ------
+    InputError
+        As for :func:`simulate_dynamic` and :func:`estimate_state`.
+    """
+    Ua = _inputs(model, U)
+    state: State | None = periodic_state(model, Ua, max_periods=PREDICT_PERIODS) if periodic else None
+    if initial_samples is not None:
+        if Y is None:
+            raise InputError("initial_samples needs the measured outputs Y")
+        Ym = np.asarray(Y, dtype=np.float64)
+        state = estimate_state(model, Ua, Ym[:initial_samples], initial_samples, start=state, hysteresis=True)
+    return simulate_dynamic(model, Ua, state=state)

@@ -77,6 +77,8 @@ from .model import BoucWenParams, change_units, free_entries, simulate, simulate
 from .paths import decimate_path, external_loops
 from ._progress import Progress, counted
 from ._choices import InitialState as InitialState, Method as Method  # the command line's names
+from ._choices import Structure as Structure
+from .dynamics import DynamicModel, periodic_state, simulate_dynamic
 
 FloatArray = NDArray[np.float64]
 
@@ -111,6 +113,14 @@ EXPLAINED_WARN = 0.99  # an output whose static model explains less of its varia
 #: delay, whose models from rest predicted other amplitudes 1.6 to 2.5 times better).  The factor lies
 #: between the two groups (docs/guide/identify.md gives where they overlap).
 REST_REJECT_RATIO = 4.0
+STRUCTURES = get_args(Structure)
+#: ``structure="auto"`` fits the dynamic structures when the static model explains less than this share of some
+#: output's variance over every experiment (and the recording holds periodic multisines).
+STATIC_ENOUGH = 0.90
+#: The wall-clock budget of an identification with dynamics when none is given, s.
+DYNAMIC_SECONDS = 1200.0
+#: In ``structure="auto"``, the static model's fit (which decides) gets at most this share of the budget.
+STATIC_CHECK_SHARE = 0.15
 
 
 @dataclass(frozen=True)
@@ -151,6 +161,17 @@ class IdentifyOptions:
         ``lm``: the own Levenberg-Marquardt (default: faster on these
         problems in ``make bench``, same optimum); ``trf``: scipy's
         trust-region reflective least squares.
+    structure : {"auto", "static", "cascade", "feedback"}
+        ``static``: the paper's model; ``cascade`` or ``feedback``: the
+        hysteresis joined to linear dynamics (:mod:`mbwpipe.dynamics`),
+        identified from the periodic experiments; ``auto``: static, unless
+        it explains less than :data:`STATIC_ENOUGH` of some output's
+        variance over every experiment and the recording has periodic
+        experiments: then both dynamic structures, the one that predicts
+        the validation records best kept.
+    order : int, optional
+        Order of the linear dynamics (default: chosen on validation
+        records among :data:`mbwpipe._dynfit.ORDERS`).
     """
 
     method: str = "auto"
@@ -161,8 +182,14 @@ class IdentifyOptions:
     max_nfev: int = 2000
     max_seconds: float | None = None
     solver: str = "lm"
+    structure: str = "auto"
+    order: int | None = None
 
     def __post_init__(self) -> None:
+        if self.structure not in STRUCTURES:
+            raise InputError(f"structure must be one of {', '.join(STRUCTURES)}, got {self.structure!r}")
+        if self.order is not None and not (isinstance(self.order, int) and 1 <= self.order <= 200):
+            raise InputError(f"order must be an integer from 1 to 200, got {self.order!r}")
         if self.method not in METHODS:
             raise InputError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
         if self.initial_state not in INITIAL_STATES:
@@ -205,6 +232,9 @@ class IdentifyResult:
         experiment of ``fit`` (:func:`fit_quality`'s ``outputs``; None for
         an output that never moves): the command's summary line gives it,
         the parameter file does not (its fit report keeps its keys).
+    dynamics : DynamicModel, optional
+        The whole model when it has linear dynamics (``params`` is then its
+        hysteresis); None for a static model.
     """
 
     params: BoucWenParams
@@ -213,6 +243,7 @@ class IdentifyResult:
     stages: list[dict[str, Any]] = field(default_factory=list)
     initial_states: dict[str, list[float]] = field(default_factory=dict)  # µm per experiment (fitted ones)
     explained: dict[str, float | None] = field(default_factory=dict)
+    dynamics: DynamicModel | None = None  # the whole model when it has dynamics (params is its hysteresis)
 
 
 # --------------------------------------------------------------------------
@@ -1212,6 +1243,33 @@ def identify(rec: Recording, options: IdentifyOptions | None = None, *,
         admissible class.
     """
     opts = options or IdentifyOptions()
+    if opts.structure == "static":
+        return _identify_static(rec, opts, progress)
+    t0 = time.perf_counter()
+    budget = opts.max_seconds if opts.max_seconds is not None else DYNAMIC_SECONDS
+    if opts.structure in ("cascade", "feedback"):
+        return _identify_dynamic(rec, opts, (opts.structure,), t0 + budget, progress, None)
+    periodic = _periodic_records(rec, opts)
+    if not periodic:
+        return _identify_static(rec, opts, progress)
+    check = replace(opts, max_seconds=STATIC_CHECK_SHARE * budget)
+    try:
+        static: IdentifyResult | IdentificationError = _identify_static(rec, check, progress)
+    except IdentificationError as exc:
+        static = exc
+    if isinstance(static, IdentifyResult):
+        low = {o: v for o, v in static.explained.items() if v is not None and v < STATIC_ENOUGH}
+        if not low:
+            return static
+        why = ("the static model explains " + ", ".join(f"{o} {share_pct(v)} %" for o, v in low.items())
+               + f" of the variance (less than {100 * STATIC_ENOUGH:g} %)")
+    else:
+        why = f"no static model ({static})"
+    return _identify_dynamic(rec, opts, ("cascade", "feedback"), t0 + budget, progress, why)
+
+
+def _identify_static(rec: Recording, opts: IdentifyOptions, progress: Progress | None) -> IdentifyResult:
+    """:func:`identify` of the static model (the paper's)."""
     t0 = time.perf_counter()
     deadline = None if opts.max_seconds is None else t0 + opts.max_seconds
     if opts.initial_state != "auto" or rec.source != "lab":
@@ -1387,4 +1445,116 @@ def parameter_file(result: IdentifyResult, rec: Recording, options: IdentifyOpti
                     "max_seconds": options.max_seconds, "solver": options.solver},
         "stages": result.stages,
     }
-    return ParamsFile(result.params, fit=result.fit, identifiability=result.identifiability, provenance=provenance)
+    if result.dynamics is not None:
+        provenance["options"] |= {"structure": options.structure, "order": options.order}
+    return ParamsFile(result.params, fit=result.fit, identifiability=result.identifiability, provenance=provenance,
+                      dynamics=result.dynamics)
+
+
+def _periodic_records(rec: Recording, opts: IdentifyOptions) -> list[Any]:
+    """The experiments of periodic input with at least two periods, as :class:`mbwpipe._dynfit.Periodic`, their
+    leading transient periods dropped (:func:`mbwpipe._dynfit.steady_periods`)."""
+    from ._dynfit import Periodic, steady_periods
+
+    names = set(opts.experiments) if opts.experiments else None
+    out = []
+    for e in rec.experiments:
+        P = e.period_samples
+        if (names is not None and e.name not in names) or not P or len(e.t) // P < 2:
+            continue
+        reps = len(e.t) // P
+        out.append(steady_periods(Periodic(e.name, np.ascontiguousarray(e.U.reshape(reps, P, -1)),
+                                           np.ascontiguousarray(e.Y.reshape(reps, P, -1)))))
+    return out
+
+
+def _sample_rate(rec: Recording, names: Sequence[str]) -> float:
+    """The one sample rate of the named experiments, Hz (refused when they differ or are not uniform)."""
+    rates = []
+    for name in names:
+        t = rec.experiment(name).t
+        dt = np.diff(t)
+        if dt.size == 0 or not np.allclose(dt, dt.mean(), rtol=1e-6, atol=0):
+            raise IdentificationError(f"experiment {name} is not uniformly sampled: the dynamics need one sample time")
+        rates.append(1.0 / float(dt.mean()))
+    if max(rates) > min(rates) * (1 + 1e-6):
+        raise IdentificationError(f"the periodic experiments have different sample rates ({min(rates):g} to "
+                                  f"{max(rates):g} Hz): the dynamics need one sample time")
+    return float(np.mean(rates))
+
+
+def dynamic_fit_report(model: DynamicModel, rec: Recording, names: Sequence[str]) -> dict[str, Any]:
+    """RMS error of a dynamic model on periodic experiments: each from its periodic steady state.
+
+    Per experiment and output: RMS in µm, in % of the output's range, the variance explained; per output over
+    the experiments, the variance explained; ``warnings`` for outputs below :data:`EXPLAINED_WARN`.
+
+    Parameters
+    ----------
+    model : DynamicModel
+    rec : Recording
+    names : sequence of str
+        Periodic experiments.
+
+    Returns
+    -------
+    dict
+        ``experiments``, ``outputs``, ``warnings`` (as :func:`fit_quality`), ``initial_state``.
+    """
+    per_exp: dict[str, Any] = {}
+    ss = np.zeros(rec.n_outputs)
+    var = np.zeros(rec.n_outputs)
+    for name in names:
+        e = rec.experiment(name)
+        P = e.period_samples
+        Y = simulate_dynamic(model, e.U, state=periodic_state(model, e.U[:P]))
+        r = e.Y - Y
+        rng = np.ptp(e.Y, axis=0)
+        v = np.var(e.Y, axis=0)
+        per_exp[name] = {o: {"rms_um": float(np.sqrt(np.mean(r[:, i] ** 2))), "range_um": float(rng[i]),
+                             "rms_pct": float(100 * np.sqrt(np.mean(r[:, i] ** 2)) / rng[i]) if rng[i] > 0 else None,
+                             "explained": float(1 - np.mean(r[:, i] ** 2) / v[i]) if v[i] > 0 else None}
+                         for i, o in enumerate(rec.outputs)}
+        ss += np.sum(r ** 2, axis=0)
+        var += len(e.t) * v
+    outputs = {o: (float(1 - ss[i] / var[i]) if var[i] > 0 else None) for i, o in enumerate(rec.outputs)}
+    warnings = [f"output {o}: the {model.structure} model explains {share_pct(v)} % of its variance"
+                for o, v in outputs.items() if v is not None and v < EXPLAINED_WARN]
+    return {"experiments": per_exp, "outputs": outputs, "warnings": warnings,
+            "initial_state": "periodic steady state of each experiment's first period"}
+
+
+def _identify_dynamic(rec: Recording, opts: IdentifyOptions, structures: Sequence[str], deadline: float,
+                      progress: Progress | None, why: str | None) -> IdentifyResult:
+    """:func:`identify` of the dynamic structures (:func:`mbwpipe._dynfit.identify_dynamic`) on the periodic
+    experiments; ``why`` says why ``auto`` came here."""
+    from ._dynfit import identify_dynamic
+
+    records = _periodic_records(rec, opts)
+    if not records:
+        raise IdentificationError("the dynamic structures are identified from periodic multisines, and no experiment "
+                                  "has a period of at least two repetitions (ingest --period N, or a periodic suite)")
+    names = [r.name for r in records]
+    fs = _sample_rate(rec, names)
+    say = (lambda line: progress(line)) if progress is not None else None
+    if say is not None and why is not None:
+        say(f"{why}: the dynamic structures")
+    mono_deadline = time.monotonic() + max(1.0, deadline - time.perf_counter())
+    try:
+        fit = identify_dynamic(records, inputs=rec.inputs, outputs=rec.outputs, fs_hz=fs, structures=structures,
+                               order=opts.order, deadline=mono_deadline, progress=say)
+    except InputError as exc:
+        raise IdentificationError(f"the dynamic structures could not be identified: {exc}") from None
+    report = dynamic_fit_report(fit.model, rec, names)
+    warnings = list(report["warnings"])
+    if fit.stopped_short:
+        warnings.append(f"stopped short: {fit.stopped_short}; raise --max-seconds for the whole identification")
+    report["warnings"] = warnings
+    stages: list[dict[str, Any]] = [{"stage": "structure", "chosen": fit.structure, "order": fit.order,
+                                     "why": why or f"--structure {opts.structure}", "experiments": names,
+                                     "validation_um": fit.validation_um, "orders_um": fit.orders_um}]
+    stages += fit.stages
+    ident = {"method": f"{fit.structure} dynamics, order {fit.order}", "structure": fit.structure,
+             "order": fit.order, "sample_rate_hz": fs, "rank": None, "n_parameters": None}
+    return IdentifyResult(params=fit.model.hysteresis, fit=report, identifiability=ident, stages=stages,
+                          explained=report["outputs"], dynamics=fit.model)

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._version import __version__
-from .dynamics import DynamicModel, State, estimate_state, periodic_state, simulate_dynamic
+from .dynamics import PREDICT_PERIODS as PERIODS, DynamicModel, predict_outputs
 from .errors import InputError
 from .formats.recording import Experiment, Recording
 
@@ -32,9 +32,9 @@ SAMPLE_TIME_RTOL = 1e-6
 #: Largest relative spread of a recording's sample intervals around their mean for a dynamic model (times
 #: rounded in a lab file pass; a gap or a second rate does not).
 UNIFORM_RTOL = 1e-3
-#: The periods :func:`mbwpipe.dynamics.periodic_state` simulates at most, and the fraction of its start that the
-#: slowest pole may keep after them: a shorter period is refused, its periodic state would not settle.
-PERIODS = 50
+#: The fraction of its start that the slowest pole may keep after the periods that
+#: :func:`mbwpipe.dynamics.periodic_state` simulates at most (``PERIODS``): a shorter period is refused, its
+#: periodic state would not settle.
 SETTLED = 1e-9
 
 
@@ -214,11 +214,7 @@ def predict(recording: Recording, model: DynamicModel, *, initial_samples: int |
     experiments, errors = [], []
     for e in recording.experiments:
         U = np.ascontiguousarray(e.U[:, ji])
-        state: State | None = periodic_state(model, U, max_periods=PERIODS) if periodic else None
-        if initial_samples is not None:
-            state = estimate_state(model, U, e.Y[:initial_samples, jo], initial_samples, start=state,
-                                   hysteresis=True)
-        Y = simulate_dynamic(model, U, state=state)[:, back]
+        Y = predict_outputs(model, U, e.Y[:, jo], initial_samples=initial_samples, periodic=periodic)[:, back]
         err = e.Y[first:] - Y[first:]
         rms, mean = np.sqrt(np.mean(err**2, axis=0)), np.mean(err, axis=0)
         experiments.append(dataclasses.replace(e, Y=Y))  # the same experiment, every field but Y kept

@@ -645,7 +645,7 @@ def multisine_suite(inputs: Sequence[str], *, amplitude_v: float = 200.0) -> tup
 ORTHOGONAL_LEVELS = (0.05, 0.1, 0.2)
 ORTHOGONAL_GROUPS = 2
 ORTHOGONAL_PERIOD_SAMPLES = 4096
-ORTHOGONAL_PERIODS = 2
+ORTHOGONAL_PERIODS = 3  # the first a transient from rest (the hysteresis leaves its virgin curve): identify drops it
 ORTHOGONAL_F_MAX = 0.2
 ORTHOGONAL_SEED = 2012
 

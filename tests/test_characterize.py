@@ -95,8 +95,8 @@ def test_cli_characterizes_a_dynamic_rig_with_the_orthogonal_multisines(tmp_path
     assert [e.name for e in rec.experiments][:7] == [f"ms_10_r{i}" for i in range(1, 7)] + ["ms_20_r1"]
     assert len(rec.experiments) == 18 and rec.provenance["rig_model"]["params"] == "modes.json"
     for e in rec.experiments:
-        assert e.kind == "periodic" and e.period_samples == 4096 and e.info["n_periods"] == 2
-        assert e.U.shape == (8192, 3) and np.array_equal(e.U[:4096], e.U[4096:])  # exactly periodic
+        assert e.kind == "periodic" and e.period_samples == 4096 and e.info["n_periods"] == 3
+        assert e.U.shape == (12288, 3) and np.array_equal(e.U[:4096], e.U[4096:8192])  # exactly periodic
         np.testing.assert_array_equal(e.Y, simulate_dynamic(model, e.U))  # noise-free: the model, bit for bit
     # the modes are in the outputs: the 40 V RMS records ring where the hysteresis alone would not
     e = rec.experiment("ms_40_r1")

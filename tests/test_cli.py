@@ -341,14 +341,14 @@ def test_public_unipolar_actuator(tmp_path):
     res, doc = ingest_and_identify(DATA / "p885" / "p885_model_1hz_3v6pp.csv", tmp_path)
     tr = doc["fit"]["transfers"]["p885<-p885"]
     assert tr["rms_pct"] < 1.3  # 1.21 % reached (the 1-2 sample sensor lag is outside the static model)
+    # the record starts with a command step from rest: auto keeps that history, and the saturation is determined
+    assert doc["provenance"]["stages"][0]["initial_state_choice"]["chosen"] == "rest"
+    assert doc["fit"]["warnings"] == []
     # one amplitude, the initial state free: the fit runs along the D ~ A ridge, and identify says so
-    assert any("trade off" in w for w in doc["fit"]["warnings"]) and "trade off" in res.stderr
-    # the record starts with a command step from rest: with that known, the saturation is determined
-    res = run("identify", tmp_path / "r.mcap", "-o", tmp_path / "p_rest.json", "-q", "--initial-state", "rest")
+    res = run("identify", tmp_path / "r.mcap", "-o", tmp_path / "p_fit.json", "--initial-state", "fit")
     assert res.exit_code == 0, res.output
-    doc = json.loads((tmp_path / "p_rest.json").read_text())
-    assert doc["fit"]["warnings"] == [] and doc["fit"]["transfers"]["p885<-p885"]["rms_pct"] < 1.3
-    assert abs(doc["fit"]["parameter_errors"]["correlation_D_A"]["p885<-p885"]) < 0.99
+    doc = json.loads((tmp_path / "p_fit.json").read_text())
+    assert any("trade off" in w for w in doc["fit"]["warnings"]) and "trade off" in res.stderr
 
 
 def test_augmented_compensation_when_diagnose_found_nothing(tmp_path, ideal_rig):

@@ -279,10 +279,10 @@ def test_orthogonal_multisine_suite():
     assert spec.kind == "periodic" and spec.sample_rate_hz == 1e4 and spec.period_samples == ORTHOGONAL_PERIOD_SAMPLES
     t, U = spec.command(3, 1e4)
     expected = orthogonal_multisines(3, sample_rate_hz=1e4, f_min_hz=1e4 / 4096, f_max_hz=2e3, rms_v=20.0,
-                                     realisations=6, period_samples=4096, n_periods=2, seed=ORTHOGONAL_SEED)
+                                     realisations=6, period_samples=4096, n_periods=3, seed=ORTHOGONAL_SEED)
     np.testing.assert_array_equal(U, expected[:, :, 4])
     info = spec.describe(XYZ)
-    assert spec.period_samples == 4096 and info["n_periods"] == 2 and t.size == 8192
+    assert spec.period_samples == 4096 and info["n_periods"] == 3 and t.size == 12288
     assert info["drives"][0] | {"input": "x"} == info["drives"][0] and info["drives"][2]["bins"] == [1, 819]
     # at another rig rate the experiments are at that rate, the band scaled with it (up to a fifth of the rate)
     slow = get_suite("orthogonal_multisine", ("x",), amplitude_v=25.0, sample_rate_hz=1e3)
