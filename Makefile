@@ -1,5 +1,6 @@
 # mbwpipe: `make` sets up and runs the paper pipeline on the default rig;
-# `make test` sets up and runs the whole test suite.
+# `make test` sets up and runs the whole test suite; `make fsm [FSM_DATA=DIR]` runs the fine steering mirror
+# benchmark end to end (the data: ../shared/data/fsm-benchmark beside the repository unless FSM_DATA says).
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -9,7 +10,7 @@ export MBWPIPE_CACHE_DIR ?= $(CURDIR)/.cache/mbwpipe
 SOURCES := $(shell find mbwpipe -name '*.py' -o -name '*.toml')
 
 .DEFAULT_GOAL := all
-.PHONY: all install test test-fast bench measured check docs clean clean-recordings
+.PHONY: all install test test-fast bench measured fsm check docs clean clean-recordings
 
 all: paper blind
 
@@ -39,6 +40,13 @@ bench: $(STAMP)
 # identification on public measured data, with one held-out record (README, identify)
 measured: $(STAMP)
 	$(BIN)/python benchmarks/measured.py
+
+# the fine steering mirror benchmark (nonlinearbenchmark.org) end to end, identify with its defaults: ingest,
+# identify, predict, the test figure per amplitude beside the published baselines (recordings/fsm/fsm.md, fsm.json);
+# the benchmark's 12 .npy files in FSM_DATA (relative to the repository root), by default beside the repository
+FSM_DATA ?= ../shared/data/fsm-benchmark
+fsm: $(STAMP)
+	FSM_DATA='$(abspath $(FSM_DATA))' $(BIN)/python benchmarks/fsm.py
 
 # the HTML documentation in docs/_build/html, warnings as errors and every cross-reference checked (-n); the
 # shell examples in the pages run as it builds, every page read afresh (-E: on the current code), on every core;
