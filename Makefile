@@ -62,7 +62,7 @@ check: $(STAMP)
 	$(BIN)/mypy mbwpipe --ignore-missing-imports
 
 clean-recordings:
-	rm -rf recordings/paper recordings/blind
+	rm -rf recordings/paper recordings/blind recordings/fsm
 
 clean: clean-recordings
 	rm -rf $(VENV) .cache *.egg-info docs/_build docs/_scratch
