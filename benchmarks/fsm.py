@@ -224,7 +224,7 @@ def _write_atomic(path: Path, text: str) -> None:
 
 def _last_place(printed: float) -> float:
     """Half a unit in the 4th significant digit of a figure printed with ``:.4g`` (and a little for the binary)."""
-    return 0.5 * 10.0 ** (np.floor(np.log10(max(abs(printed), 1e-300))) - 3) * (1 + 1e-9)
+    return float(0.5 * 10.0 ** (np.floor(np.log10(max(abs(printed), 1e-300))) - 3) * (1 + 1e-9))
 
 
 def _row_name(structure: str, order: int, extra: Sequence[str], model_arg: Path | None) -> str:
@@ -275,7 +275,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     m = _PREDICT_OVERALL.search(stages[-1].stdout)
     printed = float(m["v"]) if m else None
     ours_overall = float(np.mean([figures[a] for a in AMPLITUDES]))  # equal experiments per amplitude
-    agrees = printed is not None and abs(printed - ours_overall) <= _last_place(printed)
+    agrees = bool(printed is not None and abs(printed - ours_overall) <= _last_place(printed))
     ours = _row_name(structure, order, extra, args.model)
     table = markdown_table([*BASELINES, (ours, [figures[a] for a in AMPLITUDES]),
                             ("noise floor of the test data (no model)", [floor[a] for a in AMPLITUDES])])
@@ -308,8 +308,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "versions": _versions(), "data": {"folder": str(data), "sha256": {p.name: sha256(p) for p in files}},
         "citations": {"data": DATA_CITATION, "baselines": BASELINE_CITATION},
     }
+    text = json.dumps(result, indent=2, ensure_ascii=False) + "\n"
     _write_atomic(out / "fsm.md", md)
-    _write_atomic(out / "fsm.json", json.dumps(result, indent=2, ensure_ascii=False) + "\n")
+    _write_atomic(out / "fsm.json", text)
     print()
     print(table)
     print(f"\n{check}\ntimes: {times_txt}\n{out / 'fsm.md'}, {out / 'fsm.json'}")

@@ -8,13 +8,16 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import json
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from mbwpipe.formats.params import save_params
 from mbwpipe.formats.recording import Recording, read_recording
+from mbwpipe.model import BoucWenParams
 
 ROOT = Path(__file__).resolve().parents[1]
 SUBSET = ROOT / "tests" / "data" / "fsm"
@@ -118,3 +121,30 @@ def test_predict_figure_cross_check_tolerance():
     assert fsm._last_place(0.1234) == pytest.approx(5e-5)
     assert abs(0.12345 - 0.1235) <= fsm._last_place(0.1235)
     assert abs(0.1237 - 0.1235) > fsm._last_place(0.1235)
+
+
+def test_main_scores_a_given_model_end_to_end(tmp_path, capsys):
+    # a data folder with the subset standing for every amplitude, and a static 3x3 model of no particular fit
+    # (any sample rate will do for it): the script's stages, scoring, cross-check against predict and its files
+    data = tmp_path / "data"
+    data.mkdir()
+    for amp in fsm.AMPLITUDES:
+        for name in ("u_{}_train", "y_{}_train", "u_{}_test", "y_{}_test"):
+            (data / (name.format(amp) + ".npy")).symlink_to(SUBSET / (name.format("100mV") + ".npy"))
+    model = tmp_path / "static.json"
+    save_params(model, BoucWenParams(D=0.5 * np.eye(3), A=0.1 * np.eye(3), B=0.5 * np.ones((3, 3)),
+                                     Gamma=0.1 * np.ones((3, 3))))
+    res = fsm.main(["--data", str(data), "--out", str(tmp_path / "out"), "--model", str(model)])
+    assert res["cross_check_agrees"] and res["predict_printed_um"] is not None
+    assert set(res["figures_um"]) == set(fsm.AMPLITUDES)
+    f = res["figures_um"]["100mV"]
+    assert f > 0.01 and f == res["figures_um"]["300mV"]  # the same data at every "amplitude"
+    assert res["model"] | {"file": None, "sha256": None} == {"file": None, "structure": "static", "order": 0,
+                                                             "sha256": None, "identify_args": [], "given": True}
+    assert res["data"]["sha256"]["y_100mV_test.npy"] == fsm.sha256(SUBSET / "y_100mV_test.npy")
+    assert len(res["data"]["sha256"]) == 12 and "identify" not in res["seconds"]
+    written = json.loads((tmp_path / "out" / "fsm.json").read_text(encoding="utf-8"))
+    assert written["figures_um"] == res["figures_um"]
+    md = (tmp_path / "out" / "fsm.md").read_text(encoding="utf-8")
+    assert f"| mbwpipe static order 0 (model static.json), all amplitudes | {f:.4f} | {f:.4f} | {f:.4f} |" in md
+    assert "| one linear state space, order 28, all amplitudes | 0.2523 | 0.1790 | 0.6575 |" in capsys.readouterr().out
