@@ -49,6 +49,7 @@ FloatArray = NDArray[np.float64]
 STRUCTURES = ("static", "cascade", "feedback")
 #: The linear part's matrices and their shapes, in terms of (m states, k inputs, n outputs, n_z, n_w).
 LINEAR_FIELDS = ("A", "B_u", "B_w", "C", "D_u", "D_w", "C_z", "D_zu")
+#: The most states a model's linear dynamics may have.
 MAX_ORDER = 400
 #: The largest pole modulus a stored model may have: the dynamics must be (strictly) stable.
 MAX_POLE_RADIUS = 1.0 - 1e-9
@@ -600,7 +601,7 @@ def predict_outputs(model: DynamicModel, U: ArrayLike, Y: ArrayLike | None = Non
                     initial_samples: int | None = None, periodic: bool = False) -> FloatArray:
     """The model's outputs for one record: from rest, from the periodic steady state, refined on first samples.
 
-    The prediction of :doc:`predict` and of the benchmark's figure: with ``periodic`` the record is one period of
+    The prediction of :doc:`/guide/predict` and of the benchmark's figure: with ``periodic`` the record is one period of
     a periodic input and the start is its periodic steady state (:func:`periodic_state`); with
     ``initial_samples`` the start (linear and hysteresis states) is then estimated from the first
     ``initial_samples`` measured outputs (:func:`estimate_state`), which is all of ``Y`` that is used.
@@ -608,12 +609,15 @@ def predict_outputs(model: DynamicModel, U: ArrayLike, Y: ArrayLike | None = Non
     Parameters
     ----------
     model : DynamicModel
+        The model.
     U : array_like, shape (N, k)
         Inputs, V.
     Y : array_like, shape (N, n), optional
         Measured outputs, µm (needed with ``initial_samples``).
     initial_samples : int, optional
+        Estimate the start from this many first measured samples (default: no estimate).
     periodic : bool, optional
+        Start from the periodic steady state of ``U`` taken as one period (default: from rest).
 
     Returns
     -------
