@@ -58,8 +58,10 @@ LOG_BETA_BOUNDS = (-8.0, 4.0)
 GAMMA_RATIO_BOUND = 0.99
 #: The largest opening of the loop (beta times the step of z) in one sample that the bounds allow.
 BETA_STEP = 3.0
-#: The start of K (the share of the hysteresis: 0 is silent).
+#: The start of K (the share of the hysteresis: 0 is silent): of the cascade's K, and of the feedback's K times the
+#: linear part's static gain.
 K_START = 0.2
+K_START_FEEDBACK = 0.02
 #: Samples of each period given to the state estimate in the protocol's figure.
 PROTOCOL_SAMPLES = 100
 #: The orders tried when none is given (chosen on the validation records), and the one taken when the records
@@ -355,7 +357,7 @@ def theta_start(structure: str, records: Sequence[Periodic],
     would open the loop by more than :data:`BETA_STEP` (the kernel would cut every sample into sub-steps: a
     hysteresis that saturates within one sample is not what multisine data determine).  ``K`` starts at
     :data:`K_START` (cascade) or :data:`K_START` times the inverse static gain of the linear part (feedback,
-    V/µm): at ``K = 0`` the hysteresis is silent and its shape has no gradient.
+    V/µm, :data:`K_START_FEEDBACK`): at ``K = 0`` the hysteresis is silent and its shape has no gradient.
 
     Parameters
     ----------
@@ -381,7 +383,7 @@ def theta_start(structure: str, records: Sequence[Periodic],
         K = K_START * np.eye(k)
     else:
         dc = lin.C @ np.linalg.solve(np.eye(lin.A.shape[0]) - lin.A, lin.B) + lin.D
-        K = K_START * np.linalg.pinv(dc)
+        K = K_START_FEEDBACK * np.linalg.pinv(dc)
     theta = np.concatenate([K.ravel(), np.log(1.0 / np.maximum(scale[:m], 1e-300)), np.zeros(m)])
     return np.clip(theta, lo, hi), lo, hi
 
@@ -699,6 +701,16 @@ def _remaining(deadline: float | None) -> float | None:
     return None if deadline is None else max(1.0, deadline - time.monotonic())
 
 
+def _share(deadline: float | None, structures: Sequence[str], current: str) -> float | None:
+    """The time a structure's hysteresis fit may take: the rest of the budget shared by the structures still to
+    fit, with a fifth of it kept for the final fit on every record."""
+    left = _remaining(deadline)
+    if left is None:
+        return None
+    todo = len(structures) - list(structures).index(current)
+    return max(1.0, 0.8 * left / todo / (1 + REFIT_ROUNDS / 2))
+
+
 def identify_dynamic(records: Sequence[Periodic], *, inputs: Sequence[str], outputs: Sequence[str], fs_hz: float,
                      structures: Sequence[str] = STRUCTURES, order: int | None = None,
                      deadline: float | None = None, progress: Progress | None = None) -> DynamicFit:
@@ -774,6 +786,9 @@ def identify_dynamic(records: Sequence[Periodic], *, inputs: Sequence[str], outp
     say(f"linear part of order {order} fitted to the lowest level")
     lin0 = fit_linear(frf, order)
     stages.append({"stage": "linear", "order": order, "frf_error": lin0.frf_error, "seconds": time.monotonic() - t0})
+    # the hysteresis' few parameters are fitted on one record per level (the Jacobian costs a simulation of every
+    # record per parameter), the linear part's many on every fit record
+    shape_recs = [next(r for r in g if r in fit_recs) for g in levels]
     fits: dict[str, tuple[DynamicModel, dict[str, float]]] = {}
     for s in structures:
         if deadline is not None and time.monotonic() > deadline and fits:
@@ -781,16 +796,16 @@ def identify_dynamic(records: Sequence[Periodic], *, inputs: Sequence[str], outp
             break
         say(f"{s}: hysteresis fitted on every level's steady state")
         theta0, lo, hi = theta_start(s, fit_recs, lin0)
-        lin, h = lin0, fit_hysteresis(s, lin0, fit_recs, theta0, bounds=(lo, hi), inputs=inputs, outputs=outputs,
-                                      max_seconds=_remaining(deadline), progress=say)
+        lin, h = lin0, fit_hysteresis(s, lin0, shape_recs, theta0, bounds=(lo, hi), inputs=inputs, outputs=outputs,
+                                      max_seconds=_share(deadline, structures, s), progress=say)
         cand = assemble(s, lin, h.theta, inputs=inputs, outputs=outputs)
         for rnd in range(REFIT_ROUNDS):
             if h.stopped == "budget" or (deadline is not None and time.monotonic() > deadline):
                 break
             say(f"{s}: linear part fitted again to the effective input (round {rnd + 1})")
             lin1 = refit_linear(cand, s, fit_recs, order, fs_hz)
-            h1 = fit_hysteresis(s, lin1, fit_recs, h.theta, bounds=(lo, hi), inputs=inputs, outputs=outputs,
-                                max_seconds=_remaining(deadline), progress=say)
+            h1 = fit_hysteresis(s, lin1, shape_recs, h.theta, bounds=(lo, hi), inputs=inputs, outputs=outputs,
+                                max_seconds=_share(deadline, structures, s), progress=say)
             if not h1.rms_um < (1 - REFIT_GAIN) * h.rms_um:
                 if h1.rms_um < h.rms_um:
                     lin, h = lin1, h1
@@ -815,8 +830,8 @@ def identify_dynamic(records: Sequence[Periodic], *, inputs: Sequence[str], outp
         lin = refit_linear(model, chosen, list(records), order, fs_hz)
         _, lo, hi = theta_start(chosen, list(records), lin)
         theta = np.clip(_theta_of(model, chosen), lo, hi)
-        h = fit_hysteresis(chosen, lin, list(records), theta, bounds=(lo, hi), inputs=inputs, outputs=outputs,
-                           max_seconds=_remaining(deadline), progress=say)
+        h = fit_hysteresis(chosen, lin, [next(iter(g)) for g in levels], theta, bounds=(lo, hi), inputs=inputs,
+                           outputs=outputs, max_seconds=_remaining(deadline), progress=say)
         model = assemble(chosen, lin, h.theta, inputs=inputs, outputs=outputs)
         stages.append({"stage": "final", "structure": chosen, "rms_um": h.rms_um, "stopped": h.stopped})
         if h.stopped == "budget":

@@ -328,7 +328,7 @@ def identify(
     max_nfev: Annotated[int, typer.Option("--max-nfev", help="Evaluation budget of each nonlinear fit.")] = 2000,
     max_seconds: Annotated[
         float | None, typer.Option("--max-seconds", help="Wall-clock budget, s: fits stop at their best point then "
-                                            "(default: none for the static model, 1200 s with dynamics).")
+                                            "(default: none for the static model, 600 s with dynamics).")
     ] = None,
     solver: Annotated[SolverName, typer.Option("--solver", help="lm (own Levenberg-Marquardt) or trf (scipy).")
                       ] = "lm",

@@ -118,9 +118,9 @@ STRUCTURES = get_args(Structure)
 #: output's variance over every experiment (and the recording holds periodic multisines).
 STATIC_ENOUGH = 0.90
 #: The wall-clock budget of an identification with dynamics when none is given, s.
-DYNAMIC_SECONDS = 1200.0
+DYNAMIC_SECONDS = 600.0
 #: In ``structure="auto"``, the static model's fit (which decides) gets at most this share of the budget.
-STATIC_CHECK_SHARE = 0.15
+STATIC_CHECK_SHARE = 0.1
 
 
 @dataclass(frozen=True)
