@@ -6,4 +6,4 @@ newest release heading names it too (``tests/test_changelog.py``).  Every module
 package, whose ``__init__`` imports the formats: importing it back from them would close an import circle.
 """
 
-__version__ = "0.10.0"
+__version__ = "0.11.0"

@@ -360,11 +360,11 @@ def identify(
     if res.dynamics is not None:
         for warning in res.fit["warnings"]:
             typer.echo(f"mbwpipe identify: warning: {_spelt(warning)}", err=True)
-        shares = ", ".join(f"{out} {share_pct(v)} %" for out, v in res.explained.items() if v is not None)
+        explained = ", ".join(f"{out} {share_pct(v)} %" for out, v in res.explained.items() if v is not None)
         val = res.stages[0]["validation_um"].get(res.dynamics.structure, {})
         val_txt = (", held-out RMS " + ", ".join(f"{v:.4g}" for v in val.values()) + " µm per level") if val else ""
         typer.echo(f"{output}: {res.dynamics.n_outputs}x{res.dynamics.n_inputs} {res.dynamics.structure} model, "
-                   f"order {res.dynamics.order}, variance explained {shares}{val_txt}")
+                   f"order {res.dynamics.order}, variance explained {explained}{val_txt}")
         return
     tr = res.fit["transfers"]
     direct = [tr[key]["rms_pct"] for key in res.fit["direct_transfers"] if key in tr and tr[key]["rms_pct"]]

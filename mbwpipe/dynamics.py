@@ -186,7 +186,7 @@ class DynamicModel:
     @property
     def poles(self) -> NDArray[np.complex128]:
         """The poles of the linear dynamics (eigenvalues of ``A``, discrete time)."""
-        return np.linalg.eigvals(self.A) if self.order else np.zeros(0, dtype=np.complex128)
+        return np.linalg.eigvals(self.A).astype(np.complex128) if self.order else np.zeros(0, dtype=np.complex128)
 
     def dc_gain(self) -> FloatArray:
         """The steady-state gain (n, k), µm/V, of the model with the hysteresis state held at h = 0 (w = D_h z).

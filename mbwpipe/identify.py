@@ -1432,7 +1432,7 @@ def parameter_file(result: IdentifyResult, rec: Recording, options: IdentifyOpti
     from ._io import sha256_file
 
     path = Path(recording_file)
-    provenance = {
+    provenance: dict[str, Any] = {
         "stage": "identify",
         "mbwpipe_version": __version__,
         "recording": path.name,
