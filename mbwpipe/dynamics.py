@@ -41,7 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 from ._jit import _NJIT
 from ._kernels import general_step
 from .errors import InputError
-from .model import BoucWenParams, _matrix
+from .model import BoucWenParams, _matrix, channel_names
 
 FloatArray = NDArray[np.float64]
 
@@ -134,12 +134,7 @@ class DynamicModel:
             radius = float(np.max(np.abs(np.linalg.eigvals(self.A))))
             if not radius <= MAX_POLE_RADIUS:
                 raise InputError(f"the dynamics are not stable: a pole of modulus {radius:.6g} (must be below 1)")
-        inputs = tuple(self.inputs) or tuple(f"u{j + 1}" for j in range(k))
-        outputs = tuple(self.outputs) or tuple(f"y{i + 1}" for i in range(n))
-        if len(inputs) != k or len(set(inputs)) != k:
-            raise InputError(f"need {k} distinct input names, got {list(inputs)}")
-        if len(outputs) != n or len(set(outputs)) != n:
-            raise InputError(f"need {n} distinct output names, got {list(outputs)}")
+        inputs, outputs = channel_names(self.inputs, self.outputs, k, n)
         object.__setattr__(self, "inputs", inputs)
         object.__setattr__(self, "outputs", outputs)
 

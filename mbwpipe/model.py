@@ -39,6 +39,34 @@ def _matrix(name: str, value: ArrayLike) -> FloatArray:
     return arr
 
 
+def channel_names(inputs: Any, outputs: Any, k: int, n: int) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The names of a model's k inputs and n outputs: as given, or ``u1..uk`` and ``y1..yn`` when empty.
+
+    Parameters
+    ----------
+    inputs, outputs : sequence of str
+        The names given (empty: the defaults).
+    k, n : int
+        Numbers of inputs and outputs.
+
+    Returns
+    -------
+    tuple of str, tuple of str
+
+    Raises
+    ------
+    InputError
+        Names that are not k (n) distinct strings.
+    """
+    ins = tuple(inputs) or tuple(f"u{j + 1}" for j in range(k))
+    outs = tuple(outputs) or tuple(f"y{i + 1}" for i in range(n))
+    if len(ins) != k or len(set(ins)) != k:
+        raise InputError(f"need {k} distinct input names, got {list(ins)}")
+    if len(outs) != n or len(set(outs)) != n:
+        raise InputError(f"need {n} distinct output names, got {list(outs)}")
+    return ins, outs
+
+
 @dataclass(frozen=True, eq=False)
 class BoucWenParams:
     """Parameters of the multivariable Bouc-Wen model (Eq. 4).
@@ -84,12 +112,7 @@ class BoucWenParams:
         n, k = shape
         if not (1 <= n <= MAX_DIM and 1 <= k <= MAX_DIM):
             raise InputError(f"a model of {n} outputs x {k} inputs: this version supports 1 to {MAX_DIM} of each")
-        inputs = tuple(self.inputs) or tuple(f"u{j + 1}" for j in range(k))
-        outputs = tuple(self.outputs) or tuple(f"y{i + 1}" for i in range(n))
-        if len(inputs) != k or len(set(inputs)) != k:
-            raise InputError(f"need {k} distinct input names, got {list(inputs)}")
-        if len(outputs) != n or len(set(outputs)) != n:
-            raise InputError(f"need {n} distinct output names, got {list(outputs)}")
+        inputs, outputs = channel_names(self.inputs, self.outputs, k, n)
         object.__setattr__(self, "inputs", inputs)
         object.__setattr__(self, "outputs", outputs)
 
