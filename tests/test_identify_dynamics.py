@@ -89,3 +89,53 @@ def test_predict_reproduces_the_identified_models_figures(mode_recording, tmp_pa
     pred, rec = read_recording(tmp_path / "pred.mcap"), read_recording(mode_recording)
     for e, p in zip(rec.experiments, pred.experiments):
         assert np.sqrt(np.mean((e.Y[100:] - p.Y[100:]) ** 2)) < 0.1 * np.std(e.Y)
+
+
+FEEDBACK_RIG = '''\
+format = "mbwpipe.rig"
+version = 1
+name = "one-axis-feedback"
+seed = 2015
+sample_rate_hz = 10000.0
+inputs = ["x"]
+outputs = ["x"]
+
+[amplifier]
+limit_v = 250.0
+
+[model]                    # the hysteresis of the mode's displacement, in its stiffness
+D = [[0.02]]
+A = [[0.02]]
+B = [[0.5]]
+Gamma = [[0.1]]
+
+[dynamics]                 # the 1 kHz mode of one_axis_mode.toml, driven by the voltage and by the hysteresis
+A = [[0.8129286046, 0.5697027444], [-0.5697027444, 0.7559583301]]
+B_u = [[0.0311785659], [0.0949504574]]
+B_w = [[0.1870713954], [0.5697027444]]
+C = [[1.0, 0.0]]
+C_z = [[1.0, 0.0]]
+D_zu = [[0.0]]
+hysteresis_inputs = ["z1"]
+hysteresis_outputs = ["w1"]
+'''
+
+
+@pytest.mark.slow
+def test_a_hysteresis_inside_the_loop_is_identified_as_feedback(tmp_path) -> None:
+    """The mode's resonance moves with the amplitude: the cascade cannot follow, the feedback structure can."""
+    (tmp_path / "fb.toml").write_text(FEEDBACK_RIG)
+    runner = CliRunner()
+    res = runner.invoke(app, ["characterize", "--rig", str(tmp_path / "fb.toml"), "--suite", "orthogonal_multisine",
+                              "-q", "-o", str(tmp_path / "ms.mcap")])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["identify", str(tmp_path / "ms.mcap"), "-o", str(tmp_path / "p.json"), "--order", "2",
+                              "-q"])
+    assert res.exit_code == 0, res.output
+    doc = read_params_file(tmp_path / "p.json")
+    val = json.loads((tmp_path / "p.json").read_text())["provenance"]["stages"][0]["validation_um"]
+    assert doc.structure == "feedback"
+    assert all(val["feedback"][level] < val["cascade"][level] for level in ("20", "40"))
+    rec = read_recording(tmp_path / "ms.mcap")
+    for level, err in val["feedback"].items():  # each level predicted within 2 % of its output's spread
+        assert err < 0.02 * min(float(np.std(e.Y)) for e in rec.experiments if e.name.startswith(f"ms_{level}_"))
