@@ -198,6 +198,7 @@ def predict(recording: Recording, model: DynamicModel, *, initial_samples: int |
     >>> from mbwpipe import BoucWenParams
     >>> from mbwpipe.dynamics import DynamicModel
     >>> from mbwpipe.formats.recording import Experiment, Recording
+    >>> from mbwpipe.predict import predict
     >>> p = BoucWenParams(D=[[0.17]], A=[[0.06]], B=[[0.007]], Gamma=[[0.0016]])
     >>> t = np.arange(101) / 100.0
     >>> U = 200.0 * np.sin(2 * np.pi * t)[:, None]
