@@ -78,7 +78,7 @@ class DynamicModel:
     Parameters
     ----------
     hysteresis : BoucWenParams
-        ``D_h, A_h`` (µm per unit of z), ``B_h, Gamma_h`` (per unit of z), n_w outputs x n_z inputs.
+        ``D_h, A_h`` (unit of w per unit of z), ``B_h, Gamma_h`` (per unit of z), n_w outputs x n_z inputs.
     A : array_like, shape (m, m)
         State matrix (discrete time, sample time ``sample_time_s``), stable.
     B_u, B_w : array_like, shape (m, k), (m, n_w)

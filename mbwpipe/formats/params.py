@@ -46,11 +46,11 @@ FORMAT_VERSION = 2
 #: The version of a file without dynamics (a static model), as such files have always been written.
 STATIC_VERSION = 1
 UNITS = {"D": "µm/V", "A": "µm/V", "B": "1/V", "Gamma": "1/V"}
-#: Units of the hysteresis and of the linear part of a dynamic model (z in V for a cascade, V-equivalent for
-#: feedback; states x in the units the identification gave them).
-DYNAMIC_UNITS = {"D": "µm per unit of z", "A": "µm per unit of z", "B": "1 per unit of z",
-                 "Gamma": "1 per unit of z", "sample_time_s": "s", "B_u": "state per V", "B_w": "state per µm",
-                 "C": "µm per state", "D_u": "µm/V", "D_w": "1", "C_z": "z per state", "D_zu": "z per V"}
+#: Units of the hysteresis and of the linear part of a dynamic model: u in V, y in µm; z, w and the states x in
+#: the units the model gives them (identify's: z in V for a cascade, in µm for feedback, w in V in both).
+DYNAMIC_UNITS = {"D": "w per z", "A": "w per z", "B": "1 per z", "Gamma": "1 per z", "sample_time_s": "s",
+                 "B_u": "x per V", "B_w": "x per w", "C": "µm per x", "D_u": "µm/V", "D_w": "µm per w",
+                 "C_z": "z per x", "D_zu": "z per V"}
 #: The top-level keys a parameter file may have (every version).
 KEYS = ("format", "version", "mbwpipe_version", "inputs", "outputs", "units", "D", "A", "B", "Gamma", "fit",
         "identifiability", "provenance", "effects", "dynamics")
