@@ -15,6 +15,7 @@ BaselineName = Literal["linear", "inverse-d", "none"]  # compensators that need 
 OnSaturation = Literal["warn", "stop"]  # mbwpipe.compensate: a command beyond the amplifier limit
 Method = Literal["auto", "staged", "joint"]  # mbwpipe.identify
 Structure = Literal["auto", "static", "cascade", "feedback"]  # mbwpipe.identify: hysteresis with or without dynamics
+DiagnoseStructure = Literal["cascade", "feedback", "both"]  # mbwpipe.diagnose.periodic: the dynamic candidate
 InitialState = Literal["auto", "zero", "rest", "fit"]  # mbwpipe.identify: the hysteresis state at a record's start
 ArraySplit = Literal["realisation", "period"]  # mbwpipe.ingest: one experiment per realisation, or per period
 Campaign = Literal["single", "compound"]  # mbwpipe.scenario: blind campaigns

@@ -146,6 +146,34 @@ def steady_periods(record: Periodic) -> Periodic:
     return record if first == 0 else Periodic(record.name, record.U[first:], record.Y[first:])
 
 
+def periodic_experiments(experiments: Sequence[Any], names: Sequence[str] | None = None) -> list[Periodic]:
+    """The experiments of periodic input with at least two periods, as :class:`Periodic`, their leading
+    transient periods dropped (:func:`steady_periods`).
+
+    Parameters
+    ----------
+    experiments : sequence
+        Experiments with ``name``, ``t`` (N,) s, ``U`` (N, k) V, ``Y`` (N, n) µm and ``period_samples`` (0: not
+        periodic), as a recording holds them.
+    names : sequence of str, optional
+        Only these experiments (default: every one).
+
+    Returns
+    -------
+    list of Periodic
+    """
+    keep = set(names) if names else None
+    out = []
+    for e in experiments:
+        P = e.period_samples
+        if (keep is not None and e.name not in keep) or not P or len(e.t) // P < 2:
+            continue
+        reps = len(e.t) // P
+        out.append(steady_periods(Periodic(e.name, np.ascontiguousarray(e.U[:reps * P].reshape(reps, P, -1)),
+                                           np.ascontiguousarray(e.Y[:reps * P].reshape(reps, P, -1)))))
+    return out
+
+
 def group_levels(records: Sequence[Periodic]) -> list[list[Periodic]]:
     """The records grouped by excitation level, lowest first (RMS within ``LEVEL_RATIO`` of the group's first).
 

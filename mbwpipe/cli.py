@@ -24,7 +24,7 @@ from typer.core import TyperGroup, TyperOption
 
 from . import _threads
 
-from ._choices import ArraySplit, BaselineName, Campaign, CompensatorName, InitialState, LoopName, Method, OnSaturation, SolverName, Structure
+from ._choices import ArraySplit, BaselineName, Campaign, CompensatorName, InitialState, LoopName, Method, OnSaturation, SolverName, Structure, DiagnoseStructure
 from ._progress import Reporter
 from ._version import __version__
 from .errors import InputError, MbwpipeError
@@ -674,11 +674,24 @@ def diagnose(
     augmented: Annotated[
         Path | None, typer.Option("--augmented", help="Augmented parameter file to write (.json).")
     ] = None,
+    order: Annotated[int, typer.Option("--order", min=1, help="Periodic multisines: the linear order of the "
+                                       "dynamic candidate (identify's default, 28, for a device of many modes).")
+                     ] = 8,
+    structure: Annotated[DiagnoseStructure, typer.Option(
+        "--structure", help="Periodic multisines: the dynamic candidate's structure (both: the better on the "
+                            "fit records; about twice as long).")] = "cascade",
+    max_seconds: Annotated[float, typer.Option("--max-seconds", min=1.0, help="Periodic multisines: the "
+                                               "dynamic candidate's time budget, s (it stops at its best point "
+                                               "then, and the diagnosis says so).")] = 120.0,
     quiet: Quiet = False,
 ) -> None:
-    """Where the model misses the data, which unmodelled effect causes it, how far it shrinks once added."""
+    """Where the model misses the data, which unmodelled effect causes it, how far it shrinks once added.
+
+    On periodic multisines, the candidate dynamics is the MIMO dynamic structure; against a model with dynamics
+    (from identify) the diagnosis says what remains.
+    """
     from ._io import file_provenance, to_json, write_all_atomic
-    from .diagnose import augmented_params_file, linear_core
+    from .diagnose import Diagnosis, PeriodicOptions, augmented_params_file, diagnose_periodic, linear_core
     from .diagnose.records import LINEAR_CORE
     from .diagnose import diagnose as run
     from .formats.gap import gap_document
@@ -693,16 +706,22 @@ def diagnose(
     for o in outs:
         _distinct_output(o, *inputs)
     rec = read_recording(recording)
-    if params_file is None:
+    options = PeriodicOptions(order=order, max_seconds=max_seconds,
+                              structures=("cascade", "feedback") if structure == "both" else (structure,))
+    doc = None if params_file is None else read_params_file(params_file)
+    if doc is None:
         if not quiet:
             typer.echo(f"  no --params: {LINEAR_CORE}; a hysteresis shows in the remainder (identify gives the "
                        "classical model)", err=True)
         core, provenance = linear_core(rec), file_provenance(recording=recording) | {"core": LINEAR_CORE}
     else:
-        core, provenance = read_params_file(params_file).static_params(params_file, "diagnose"), file_provenance(recording=recording,
-                                                                                  params=params_file)
+        core, provenance = doc.params, file_provenance(recording=recording, params=params_file)
     with Reporter(quiet=quiet) as say:
-        res = run(rec, core, progress=say)
+        if doc is not None and doc.dynamics is not None:  # what remains of a dynamic model (periodic data only)
+            res = Diagnosis(gap=diagnose_periodic(rec, doc.dynamics, options=options, progress=say)[0],
+                            params=doc.params, dynamics=doc.dynamics)
+        else:
+            res = run(rec, core, periodic=options, progress=say)
     gap = dataclasses.replace(res.gap, provenance=provenance)
     texts = [(output, to_json(gap_document(gap)).encode())]
     if report is not None:

@@ -1453,19 +1453,10 @@ def parameter_file(result: IdentifyResult, rec: Recording, options: IdentifyOpti
 
 def _periodic_records(rec: Recording, opts: IdentifyOptions) -> list[Any]:
     """The experiments of periodic input with at least two periods, as :class:`mbwpipe._dynfit.Periodic`, their
-    leading transient periods dropped (:func:`mbwpipe._dynfit.steady_periods`)."""
-    from ._dynfit import Periodic, steady_periods
+    leading transient periods dropped (:func:`mbwpipe._dynfit.periodic_experiments`)."""
+    from ._dynfit import periodic_experiments
 
-    names = set(opts.experiments) if opts.experiments else None
-    out = []
-    for e in rec.experiments:
-        P = e.period_samples
-        if (names is not None and e.name not in names) or not P or len(e.t) // P < 2:
-            continue
-        reps = len(e.t) // P
-        out.append(steady_periods(Periodic(e.name, np.ascontiguousarray(e.U.reshape(reps, P, -1)),
-                                           np.ascontiguousarray(e.Y.reshape(reps, P, -1)))))
-    return out
+    return periodic_experiments(rec.experiments, opts.experiments or None)
 
 
 def _sample_rate(rec: Recording, names: Sequence[str]) -> float:

@@ -215,6 +215,8 @@ def gap_markdown(g: Gap, *, figures: Mapping[str, str] | None = None) -> str:
         Markdown text.
     """
     report = gap_document(g)
+    if g.periodic is not None:
+        return _periodic_gap_markdown(report)
     v = report["verdict"]
     h = report["heldout"]
     forms = v.get("forms", {})
@@ -384,6 +386,60 @@ def metrics_report(m: Metrics, report: str | Path, *, recordings: Sequence[Recor
     return [(Path(report), metrics_markdown(m, title=title, figures=links).encode())] + files
 
 
+def _periodic_gap_markdown(report: dict[str, Any]) -> str:
+    """:func:`gap_markdown` of a diagnosis on periodic multisines (:mod:`mbwpipe.diagnose.periodic`)."""
+    v, h, per = report["verdict"], report["heldout"], report["periodic"]
+    found = [f"`{e}` ({v['forms'][e]}) on {', '.join(v['effect_axes'][e]) or 'no single axis'}" for e in v["effects"]]
+    L = ["# mbwpipe diagnosis: the sim-to-real gap on periodic multisines", "",
+         f"**Verdict: `{v['effect']}`**" + (f": {'; '.join(found)}" if found else ""), "",
+         per["path"][:1].upper() + per["path"][1:] + ".", "",
+         f"The {per['model']} model, held out: residual power {v['classical_cv_power_over_noise']:.4g} x the noise "
+         f"floor; remaining excess {v['remaining_excess_power_over_noise']:.4g}.", ""]
+    if v.get("structured_remainder"):
+        L += ["A structured residual remains" + (" beyond the chosen effects." if found else "."), ""]
+    L += ["## Which: candidate effects", "", "| candidate | status | best form | explained fraction of the excess "
+          "| in the model |", "|---|---|---|---:|---|"]
+    for c, info in report["candidates"].items():
+        frac = info.get("explained_fraction")
+        L.append(f"| {c} | {info['status']} | {info.get('best_form', '')} | "
+                 f"{'' if frac is None else f'{frac:.4f}'} | {info.get('chosen_form', '')} |")
+    dyn = per.get("dynamics")
+    if dyn:
+        L += ["", f"The dynamic candidate: {dyn['structure']}, order {dyn['order']}, identified on "
+                  f"{', '.join(per['fit_records'])} in {dyn['seconds']:g} s"
+              + (f" (stopped short: {dyn['stopped_short']})" if dyn.get("stopped_short") else "") + "."]
+    L += ["", "## How far: held-out gap", "", h["note"] + ".", "",
+          "| axis | RMS before (µm) | RMS after (µm) | before (% of range) | after (% of range) | shrinkage | "
+          "excess shrinkage |", "|---|---:|---:|---:|---:|---:|---:|"]
+    for ax in report["outputs"]:
+        L.append(f"| {ax} | {h['rms_before_um'][ax]:.4f} | {h['rms_after_um'][ax]:.4f} | "
+                 f"{h['rms_before_pct'][ax]:.3f} | {h['rms_after_pct'][ax]:.3f} | {100 * h['shrinkage'][ax]:.0f} % | "
+                 f"{100 * h['excess_shrinkage'][ax]:.0f} % |")
+    o = h["overall"]
+    L += [f"| all | {o['rms_before_um']:.4f} | {o['rms_after_um']:.4f} | | | {100 * o['shrinkage']:.0f} % | "
+          f"{100 * o['excess_shrinkage']:.0f} % |", "",
+          "Noise floor (from the period-to-period differences): " + ", ".join(
+              f"{k} {1000 * x:.1f} nm" for k, x in h["noise_floor_um"].items()) + ".", "",
+          f"Held out: {', '.join(h['records'])}.", "", "## What remains", "", per["remainder"]["note"] + ". Power "
+          "at the bins no input excites is nonlinear distortion the model misses; at the excited bins, a misfit of "
+          "the dynamics or distortion that falls there.", "",
+          "| level | output | RMS (µm) | share of the variance | at non-excited bins | excited bins (x noise) | "
+          "non-excited bins (x noise) |", "|---|---|---:|---:|---:|---:|---:|"]
+    rem = per["remainder"]
+    for level, cells in rem["levels"].items():
+        for o_, c in cells.items():
+            share = c["variance_share"]
+            non = c["non_excited_over_noise"]
+            ns = c["non_excited_share"]
+            L.append(f"| {level} | {o_} | {c['rms_um']:.4f} | {'' if share is None else f'{100 * share:.3g} %'} | "
+                     f"{'' if ns is None else f'{100 * ns:.3g} %'} | {c['excited_over_noise']:.3g} | "
+                     f"{'' if non is None else f'{non:.3g}'} |")
+    L += ["", "Growth with the level (slope of log RMS over log level; 1: a linear misfit): " + ", ".join(
+        f"{o_} {'-' if x is None else f'{x:.2f}'}" for o_, x in rem["level_exponent"].items()) + "; structured: "
+        + ", ".join(f"{o_} {'yes' if x else 'no'}" for o_, x in rem["structured"].items()) + ".", ""]
+    return "\n".join(L)
+
+
 def gap_report(g: Gap, report: str | Path) -> ReportFiles:
     """The diagnosis report's files: its Markdown and the figures it links (attribution, residual map).
 
@@ -401,6 +457,8 @@ def gap_report(g: Gap, report: str | Path) -> ReportFiles:
     """
     from . import figures
 
+    if g.periodic is not None:  # no segment classes to map: the report's tables only
+        return [(Path(report), gap_markdown(g).encode())]
     links, files = _figure_files(report, [("attribution", lambda: figures.attribution_svg(g)),
                                           ("residual", lambda: figures.residual_svg(g))])
     return [(Path(report), gap_markdown(g, figures=links).encode())] + files

@@ -35,6 +35,11 @@ package (one per step of the method):
 Without an identified model (a device :func:`mbwpipe.identify.identify` refuses), :func:`linear_core`
 gives the classical model ``y = D u`` by least squares, and the diagnosis says what the rest is.
 
+Periodic multisines (:mod:`.periodic`): a recording whose every experiment is periodic with at least two
+periods is diagnosed by :func:`.periodic.diagnose_periodic` instead: the candidate ``dynamics`` is then the
+MIMO dynamic structure of :mod:`mbwpipe._dynfit` identified on some realisations and scored on the others,
+and against a model with dynamics the diagnosis says what remains.
+
 Unknown initial state (:mod:`.records`): the samples before the first turning point of each
 record (the start-up segment, where a real rig's initial hysteresis state is
 unknown) are left out of every fit and score.
@@ -57,15 +62,18 @@ from ..errors import InputError
 from ..formats.gap import Gap
 from ..formats.params import ParamsFile
 from ..formats.recording import Recording
+from ..dynamics import DynamicModel
 from ..model import BoucWenParams
 from .candidates import CANDIDATES, N_COLUMN_FORMS, build
+from .periodic import PeriodicOptions, diagnose_periodic, periodic_only
 from .heldout import SPLIT_FRACTION, augmented, heldout, structure
 from .records import linear_core, noise_floor, records
 from .refit import Layout, Problem, better_start, budgets, modes_placed, refit_model, without_effects
 from .selection import ADD_FLOOR, ADD_FRACTION, DRIFT, STRUCTURED, select
 from .where import localise
 
-__all__ = ["CANDIDATES", "VERDICTS", "Diagnosis", "augmented_params_file", "diagnose", "linear_core", "noise_floor"]
+__all__ = ["CANDIDATES", "VERDICTS", "Diagnosis", "PeriodicOptions", "augmented_params_file", "diagnose",
+           "diagnose_periodic", "linear_core", "noise_floor", "periodic_only"]
 
 CREEP_MIN_S = 30.0  # a record this long (or a hold) can show creep
 ASYMMETRY_SWING = 0.2  # both polarities beyond this fraction of the range test asymmetry
@@ -85,16 +93,23 @@ class Diagnosis:
         The classical model re-adjusted together with the chosen effects.
     effects : tuple of dict
         The chosen effects as ``[[effects]]`` tables (:mod:`mbwpipe.effects`).
+    dynamics : DynamicModel or None
+        The dynamic model found on periodic multisines (its hysteresis is ``params``), or None.
     """
 
     gap: Gap
     params: BoucWenParams
     effects: tuple[dict[str, Any], ...] = field(default_factory=tuple)
+    dynamics: DynamicModel | None = None
 
 
 @_threads.one_blas_thread
-def diagnose(rec: Recording, params: BoucWenParams, *, progress: Progress | None = None) -> Diagnosis:
+def diagnose(rec: Recording, params: BoucWenParams, *, periodic: PeriodicOptions | None = None,
+             progress: Progress | None = None) -> Diagnosis:
     """Diagnose the gap between ``rec`` and the classical model ``params`` (see the module docstring).
+
+    A recording of periodic multisines only (:func:`periodic_only`) goes to :func:`diagnose_periodic`, with the
+    options ``periodic``; every other recording takes the segment-class path.
 
     Parameters
     ----------
@@ -102,6 +117,8 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Progress | None
         The recording, simulated or ingested.
     params : BoucWenParams
         The identified classical model, with the recording's inputs and outputs.
+    periodic : PeriodicOptions, optional
+        The dynamic candidate's order, structures and budget on periodic multisines.
     progress : Progress, optional
         Called with a line of text at each step, and the steps done of all (the candidates' step counts one
         per candidate form, the last one per held-out record; :class:`mbwpipe._progress.Progress`).
@@ -118,6 +135,10 @@ def diagnose(rec: Recording, params: BoucWenParams, *, progress: Progress | None
     if (params.inputs, params.outputs) != (rec.inputs, rec.outputs):
         raise InputError(f"the parameters are for inputs {list(params.inputs)} / outputs {list(params.outputs)}, "
                          f"the recording has {list(rec.inputs)} / {list(rec.outputs)}")
+    if periodic_only(rec):
+        gap, dyn = diagnose_periodic(rec, DynamicModel.static(params), options=periodic,
+                                     progress=None if progress is None else (lambda line: progress(line)))
+        return Diagnosis(gap=gap, params=params if dyn is None else dyn.hysteresis, dynamics=dyn)
     if progress is not None:  # before the count is known: it depends on the records
         progress("classical model on every record")
     recs = [r for r in records(rec, params) if r.excited or r.t[-1] - r.t[0] > MIN_RECORD_S]
@@ -226,4 +247,4 @@ def augmented_params_file(result: Diagnosis, *, classical: str, recording: str) 
     return ParamsFile(result.params, fit={}, identifiability={},
                       provenance={"stage": "diagnose", "mbwpipe_version": __version__,
                                   "classical": classical, "recording": recording},
-                      effects=tuple(e for e in result.effects if e["type"] != "drift"))
+                      effects=tuple(e for e in result.effects if e["type"] != "drift"), dynamics=result.dynamics)

@@ -1,9 +1,9 @@
 """The diagnosis file (``mbwpipe.gap``, JSON): what diagnose found, its writer and its reader.
 
-Format ``mbwpipe.gap`` version 2 (written by :func:`mbwpipe.diagnose.diagnose`)::
+Format ``mbwpipe.gap`` version 3 (written by :func:`mbwpipe.diagnose.diagnose`)::
 
     {
-      "format": "mbwpipe.gap", "version": 2, "mbwpipe_version": "...",
+      "format": "mbwpipe.gap", "version": 3, "mbwpipe_version": "...",
       "inputs": [...], "outputs": [...],
       "verdict": {"effect": ..., "effects": [...], "forms": {EFFECT: FORM}, "effect_axes": {EFFECT: [...]},
                   "axes": [...], ...},
@@ -14,13 +14,21 @@ Format ``mbwpipe.gap`` version 2 (written by :func:`mbwpipe.diagnose.diagnose`):
                 "noise_floor_um"},
       "heldout": {"rms_before_um", "rms_after_um", "shrinkage", "overall", "records", "note",
                   "noise_floor_um", "excess_before_um", "excess_after_um", "excess_shrinkage", ...},
-      "method": {...}, "augmented": {"effects": [...], "note": ...}, "provenance": {...}
+      "method": {...}, "augmented": {"effects": [...], "note": ...}, "provenance": {...},
+      "periodic": {"path", "model", "fit_records", "heldout_records", "sample_rate_hz", "dynamics",
+                   "remainder": {"levels": {LEVEL: {OUTPUT: {"rms_um", "variance_share", ...}}},
+                                 "level_exponent", "structured", "note"}}
     }
+
+``periodic`` is present only for a recording of periodic multisines (:mod:`mbwpipe.diagnose.periodic`): its
+``where`` holds the noise floor only, and its ``dynamics`` candidate is the MIMO dynamic structure.
 
 RMS in µm, rates in V/s, bands in Hz.  The ``heldout`` excess figures (the RMS beyond the noise
 floor) are optional for readers: gap files of version 2 written without them read all the same.  Readers accept versions up to
 ``FORMAT_VERSION`` and reject newer ones and files without the keys every
 version has.
+
+Version 2 is version 3 without ``periodic``: it reads unchanged (:func:`_from_v2`).
 
 Version 1 (one or two effects, one form each, no attribution) is read through
 :func:`_from_v1`: every effect acts on the verdict's axes, in the one form
@@ -36,7 +44,7 @@ from .._version import __version__
 from ._document import JsonFormat
 
 FORMAT_NAME = "mbwpipe.gap"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 V1_FORMS = {"creep": "input", "dynamics": "one mode", "asymmetry": "input, quadratic",
             "drift": "ramp and settling"}  # the one form of each effect in version 1
 
@@ -66,6 +74,9 @@ class Gap:
         The chosen effects with their fitted parameters.
     provenance : dict or None
         The recording and parameter files (names, SHA-256), when written by the command line.
+    periodic : dict or None
+        The periodic multisine path's figures: the dynamic candidate and the remainder per output and level
+        (None: the segment-class path, and every file before version 3).
     mbwpipe_version : str
         The version that wrote the diagnosis.
     """
@@ -81,6 +92,7 @@ class Gap:
     method: dict[str, Any]
     augmented: dict[str, Any]
     provenance: dict[str, Any] | None = None
+    periodic: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.verdict, dict) or "effect" not in self.verdict:
@@ -101,7 +113,12 @@ def _from_v1(body: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-GAP = JsonFormat(Gap, FORMAT_NAME, FORMAT_VERSION, "diagnosis", upgrades={1: _from_v1})
+def _from_v2(body: dict[str, Any]) -> dict[str, Any]:
+    """A version-2 diagnosis as version 3: the same, without the periodic path's figures."""
+    return dict(body)
+
+
+GAP = JsonFormat(Gap, FORMAT_NAME, FORMAT_VERSION, "diagnosis", upgrades={1: _from_v1, 2: _from_v2})
 gap_document = GAP.document
 write_gap = GAP.write
 read_gap = GAP.read
