@@ -25,7 +25,7 @@ GOLDEN = Path(__file__).parent / "data" / "golden"
 # (module, reader, document builder, golden file of the current version, a key every version has)
 JSON_FORMATS = [
     (fmetrics, fmetrics.read_metrics, fmetrics.metrics_document, "metrics_v1.json", "inputs"),
-    (fgap, fgap.read_gap, fgap.gap_document, "gap_v2.json", "heldout"),
+    (fgap, fgap.read_gap, fgap.gap_document, "gap_v3.json", "heldout"),
     (fblind, fblind.read_blind, fblind.blind_document, "blind_v3.json", "score"),
     (ftruth, ftruth.read_truth, ftruth.truth_document, "truth_v2.json", "seed"),
 ]
@@ -166,4 +166,4 @@ def test_gap_v1_reads_with_the_forms_of_v1():
     g = fgap.read_gap(GOLDEN / "gap_v1.json")
     assert g.verdict["forms"] == {"creep": "input"} and g.verdict["effect_axes"] == {"creep": ["p"]}
     assert g.attribution is None
-    assert fgap.gap_document(g)["version"] == 2  # written back as today's version
+    assert fgap.gap_document(g)["version"] == 3  # written back as today's version
