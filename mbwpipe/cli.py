@@ -695,7 +695,7 @@ def diagnose(
     from .diagnose.records import LINEAR_CORE
     from .diagnose import diagnose as run
     from .formats.gap import gap_document
-    from .formats.params import params_to_json, read_params_file
+    from .formats.params import ParamsFile, params_to_json, read_params_file
     from .formats.recording import read_recording
     from .reports import gap_report
 
@@ -708,13 +708,14 @@ def diagnose(
     rec = read_recording(recording)
     options = PeriodicOptions(order=order, max_seconds=max_seconds,
                               structures=("cascade", "feedback") if structure == "both" else (structure,))
-    doc = None if params_file is None else read_params_file(params_file)
-    if doc is None:
+    doc: ParamsFile | None = None
+    if params_file is None:
         if not quiet:
             typer.echo(f"  no --params: {LINEAR_CORE}; a hysteresis shows in the remainder (identify gives the "
                        "classical model)", err=True)
         core, provenance = linear_core(rec), file_provenance(recording=recording) | {"core": LINEAR_CORE}
     else:
+        doc = read_params_file(params_file)
         core, provenance = doc.params, file_provenance(recording=recording, params=params_file)
     with Reporter(quiet=quiet) as say:
         if doc is not None and doc.dynamics is not None:  # what remains of a dynamic model (periodic data only)

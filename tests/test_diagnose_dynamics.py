@@ -93,10 +93,19 @@ def test_a_dynamic_model_needs_periodic_multisines(chain, tmp_path) -> None:
     assert not (tmp_path / "gap.json").exists()
 
 
-def test_a_recording_with_one_experiment_without_period_takes_the_segment_path() -> None:
+def test_periodic_sines_and_mixed_recordings_take_the_segment_path(chain) -> None:
     rec = read_recording(GOLDEN / "recording_v2.mcap")  # periods 0, 0 and 5
     assert not periodic_only(rec)
-    assert periodic_only(dataclasses.replace(rec, experiments=rec.experiments[2:]))
+    assert not periodic_only(dataclasses.replace(rec, experiments=rec.experiments[2:]))  # 5 samples: no multisine
+    ms = read_recording(chain / "ms.mcap")
+    e = ms.experiments[0]
+    sine = 100 * np.sin(2 * np.pi * 3 * np.arange(len(e.t)) / e.period_samples)[:, None] * np.ones((1, 2))
+    # a sine whose period ingest detected: periodic, two periods or more, no multisine
+    assert not periodic_only(dataclasses.replace(ms, experiments=tuple(dataclasses.replace(x, U=sine)
+                                                                       for x in ms.experiments)))
+    # one group of realisations per level: nothing to hold out
+    assert not periodic_only(dataclasses.replace(ms, experiments=tuple(x for x in ms.experiments
+                                                                       if x.name.endswith(("r1", "r2")))))
 
 
 def test_gap_v2_reads_as_version_3_without_periodic() -> None:

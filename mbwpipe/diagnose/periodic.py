@@ -2,8 +2,8 @@
 and what remains of a model's held-out residual.
 
 A recording whose every experiment is a periodic multisine of at least two periods (``period_samples`` > 0,
-the experiments :func:`mbwpipe._dynfit.periodic_experiments` gives, their transient first periods dropped) is
-diagnosed here rather than by the segment-class path of :func:`mbwpipe.diagnose.diagnose`: that path's
+the experiments :func:`mbwpipe._dynfit.periodic_experiments` gives, their transient first periods dropped), with
+realisations enough to hold some out (:func:`periodic_only`), is diagnosed here rather than by the segment-class path of :func:`mbwpipe.diagnose.diagnose`: that path's
 ``dynamics`` candidate has one or two modes per output, where a device with coupled modes and non-collocated
 outputs needs the full MIMO dynamic structures of :mod:`mbwpipe._dynfit`, and its classes (holds, reversals,
 single-input records) say little about multisines.
@@ -50,6 +50,10 @@ STRUCTURES = ("cascade",)
 MAX_SECONDS = 120.0
 #: The smallest noise RMS taken, µm (a noise-free simulated device has none), as :func:`.records.noise_floor`.
 NOISE_MIN_UM = 1e-6
+#: A periodic input is a multisine when this many DFT bins of its period hold this share of the largest bin's
+#: power (a sine has one, a triangle two: 1/9 squared of its fundamental at the third harmonic).
+MULTISINE_BINS = 10
+MULTISINE_SHARE = 1e-2
 #: A DFT bin is excited when the inputs' power there exceeds this share of the largest bin's.
 EXCITED_SHARE = 1e-8
 
@@ -82,7 +86,10 @@ class PeriodicOptions:
 
 
 def periodic_only(rec: Recording) -> bool:
-    """Whether every experiment of ``rec`` is periodic with at least two periods (the periodic path's data).
+    """Whether ``rec`` takes the periodic path: every experiment a periodic multisine of at least two periods
+    (:data:`MULTISINE_BINS` bins or more excited in a period), and realisations enough to hold some out.
+
+    A periodic sine or triangle (ingest detects their periods) is no multisine: it takes the segment path.
 
     Parameters
     ----------
@@ -92,8 +99,20 @@ def periodic_only(rec: Recording) -> bool:
     -------
     bool
     """
-    return bool(rec.experiments) and all(e.period_samples and len(e.t) // e.period_samples >= 2
-                                         for e in rec.experiments)
+    if not rec.experiments or not all(e.period_samples and len(e.t) // e.period_samples >= 2
+                                      for e in rec.experiments):
+        return False
+    records = df.periodic_experiments(rec.experiments)
+    if not all(_multisine(r) for r in records):
+        return False
+    return bool(df.split_validation(df.group_levels(records), rec.n_inputs)[1])
+
+
+def _multisine(record: df.Periodic) -> bool:
+    """At least :data:`MULTISINE_BINS` bins of the input's period hold :data:`MULTISINE_SHARE` of its largest
+    bin's power."""
+    p = np.sum(np.abs(np.fft.rfft(record.steady_input, axis=0)[1:]) ** 2, axis=1)
+    return bool(p.size) and int(np.sum(p >= MULTISINE_SHARE * p.max())) >= MULTISINE_BINS
 
 
 def _sample_rate(rec: Recording) -> float:
@@ -229,7 +248,7 @@ def diagnose_periodic(rec: Recording, model: DynamicModel, *, options: PeriodicO
     Parameters
     ----------
     rec : Recording
-        Every experiment periodic with at least two periods (:func:`periodic_only`).
+        Every experiment a periodic multisine of at least two periods.
     model : DynamicModel
         The model diagnosed (order 0: static, the candidate ``dynamics`` is tried).
     options : PeriodicOptions, optional
@@ -252,9 +271,11 @@ def diagnose_periodic(rec: Recording, model: DynamicModel, *, options: PeriodicO
     if (tuple(model.inputs), tuple(model.outputs)) != (tuple(rec.inputs), tuple(rec.outputs)):
         raise InputError(f"the model is for inputs {list(model.inputs)} / outputs {list(model.outputs)}, the "
                          f"recording has {list(rec.inputs)} / {list(rec.outputs)}")
-    if not periodic_only(rec):
+    if not (rec.experiments and all(e.period_samples and len(e.t) // e.period_samples >= 2
+                                    for e in rec.experiments)) \
+            or not all(_multisine(r) for r in df.periodic_experiments(rec.experiments)):
         raise InputError("a model with dynamics is diagnosed on periodic multisines only: every experiment "
-                         "periodic with at least two periods (ingest --period N, or characterize --suite "
+                         "a multisine of at least two periods (ingest --period N, or characterize --suite "
                          "orthogonal_multisine)")
     records = df.periodic_experiments(rec.experiments)
     fit, held = df.split_validation(df.group_levels(records), rec.n_inputs)
