@@ -323,8 +323,10 @@ def diagnose_periodic(rec: Recording, model: DynamicModel, *, options: PeriodicO
             candidates["dynamics"] = {"status": "found" if enters else "not significant", "best_form": form,
                                       "explained_fraction": float(mean_gain / E0) if E0 > 0 else 0.0,
                                       **({"chosen_form": form} if enters else {})}
+            short = dfit.stopped_short or (f"the time budget ({opts.max_seconds:g} s) was reached"
+                                           if seconds >= opts.max_seconds else None)
             dyn_info = {"structure": dfit.structure, "order": dfit.order, "seconds": round(seconds, 1),
-                        "stopped_short": dfit.stopped_short,
+                        "stopped_short": short,
                         "heldout_rms_um": dict(zip(outs, map(float, rmsd)))}
             if enters:
                 chosen, R1, rms1, pow1 = dfit.model, Rd, rmsd, powd
