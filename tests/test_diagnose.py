@@ -51,7 +51,7 @@ def test_output_contract(scenario_chain):
     rec = c.rec
     r = json.loads((c.folder / "gap.json").read_text())
     assert gap_document(c.gap) == r  # what was written is what is read back
-    assert r["format"] == "mbwpipe.gap" and r["version"] == 3
+    assert r["format"] == "mbwpipe.gap" and r["version"] == 2  # no periodic section: written as version 2
     v = r["verdict"]
     assert v["effect"] in VERDICTS and isinstance(v["axes"], list)
     assert v["effects"][0] == v["effect"] == "creep" and v["forms"]["creep"] in FORMS["creep"]

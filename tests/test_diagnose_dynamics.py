@@ -108,13 +108,13 @@ def test_periodic_sines_and_mixed_recordings_take_the_segment_path(chain) -> Non
                                                                        if x.name.endswith(("r1", "r2")))))
 
 
-def test_gap_v2_reads_as_version_3_without_periodic() -> None:
+def test_gap_v2_reads_as_version_3_without_periodic_and_is_written_as_version_2() -> None:
     g = read_gap(GOLDEN / "gap_v2.json")
     assert g.periodic is None
     body = json.loads((GOLDEN / "gap_v2.json").read_text(encoding="utf-8"))
     doc = gap_document(g)
-    assert doc["version"] == FORMAT_VERSION == 3 and "periodic" not in doc
+    assert doc["version"] == 2 and FORMAT_VERSION == 3 and "periodic" not in doc
     assert {k: x for k, x in doc.items() if k != "version"} == {k: x for k, x in body.items() if k != "version"}
     v3 = read_gap(GOLDEN / "gap_v3.json")
-    assert v3.periodic is not None and v3.verdict["effect"] == "dynamics"
+    assert v3.periodic is not None and v3.verdict["effect"] == "dynamics" and gap_document(v3)["version"] == 3
     assert np.isfinite(v3.heldout["overall"]["shrinkage"])

@@ -166,4 +166,4 @@ def test_gap_v1_reads_with_the_forms_of_v1():
     g = fgap.read_gap(GOLDEN / "gap_v1.json")
     assert g.verdict["forms"] == {"creep": "input"} and g.verdict["effect_axes"] == {"creep": ["p"]}
     assert g.attribution is None
-    assert fgap.gap_document(g)["version"] == 3  # written back as today's version
+    assert fgap.gap_document(g)["version"] == fgap.PLAIN_VERSION == 2  # no periodic section: version 2

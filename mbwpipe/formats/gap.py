@@ -28,7 +28,8 @@ floor) are optional for readers: gap files of version 2 written without them rea
 ``FORMAT_VERSION`` and reject newer ones and files without the keys every
 version has.
 
-Version 2 is version 3 without ``periodic``: it reads unchanged (:func:`_from_v2`).
+Version 2 is version 3 without ``periodic``: it reads unchanged (:func:`_from_v2`), and a diagnosis without the
+periodic section is still written as version 2 (:data:`PLAIN_VERSION`).
 
 Version 1 (one or two effects, one form each, no attribution) is read through
 :func:`_from_v1`: every effect acts on the verdict's axes, in the one form
@@ -37,11 +38,12 @@ version 1 had, and there is no attribution.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Any
 
 from .._version import __version__
-from ._document import JsonFormat
+from ._document import JsonFormat, document, write_document
 
 FORMAT_NAME = "mbwpipe.gap"
 FORMAT_VERSION = 3
@@ -119,6 +121,43 @@ def _from_v2(body: dict[str, Any]) -> dict[str, Any]:
 
 
 GAP = JsonFormat(Gap, FORMAT_NAME, FORMAT_VERSION, "diagnosis", upgrades={1: _from_v1, 2: _from_v2})
-gap_document = GAP.document
-write_gap = GAP.write
+#: The version of a diagnosis without the periodic path's section, written as such files have always been.
+PLAIN_VERSION = 2
 read_gap = GAP.read
+
+
+def _version_of(gap: Gap) -> int:
+    return FORMAT_VERSION if gap.periodic is not None else PLAIN_VERSION
+
+
+def gap_document(gap: Gap) -> dict[str, Any]:
+    """The JSON document of a diagnosis: version 3 with a ``periodic`` section, else version 2 (unchanged).
+
+    Parameters
+    ----------
+    gap : Gap
+        The diagnosis.
+
+    Returns
+    -------
+    dict
+        Ready for :func:`mbwpipe._io.to_json`.
+    """
+    return document(gap, FORMAT_NAME, _version_of(gap))
+
+
+def write_gap(path: str | os.PathLike[str], gap: Gap) -> None:
+    """Write a diagnosis atomically (:func:`gap_document`): a failure leaves no partial file.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write (.json).
+    gap : Gap
+        The diagnosis.
+
+    Returns
+    -------
+    None
+    """
+    write_document(path, gap, FORMAT_NAME, _version_of(gap))
