@@ -148,6 +148,37 @@ def steady_periods(record: Periodic) -> Periodic:
     return record if first == 0 else Periodic(record.name, record.U[first:], record.Y[first:])
 
 
+def sample_rate_hz(experiments: Sequence[Any], *, rtol: float = 1e-6) -> float:
+    """The one sample rate of experiments, Hz: every interval of every one within ``rtol`` of the mean interval.
+
+    Parameters
+    ----------
+    experiments : sequence of Experiment
+        Each with its sample times ``t`` (s) and ``name``.
+    rtol : float, optional
+        The relative spread of the intervals taken as one rate.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    InputError
+        An experiment not uniformly sampled, or experiments at different rates: the dynamics need one sample time.
+    """
+    rates = []
+    for e in experiments:
+        dt = np.diff(e.t)
+        if dt.size == 0 or not np.allclose(dt, dt.mean(), rtol=rtol, atol=0):
+            raise InputError(f"experiment {e.name} is not uniformly sampled: the dynamics need one sample time")
+        rates.append(1.0 / float(dt.mean()))
+    if not rates or max(rates) > min(rates) * (1 + rtol):
+        raise InputError(f"the periodic experiments have different sample rates ({min(rates, default=0):g} to "
+                         f"{max(rates, default=0):g} Hz): the dynamics need one sample time")
+    return float(np.mean(rates))
+
+
 def periodic_experiments(experiments: Sequence[Any], names: Sequence[str] | None = None) -> list[Periodic]:
     """The experiments of periodic input with at least two periods, as :class:`Periodic`, their leading
     transient periods dropped (:func:`steady_periods`).

@@ -1247,9 +1247,9 @@ def identify(rec: Recording, options: IdentifyOptions | None = None, *,
         return _identify_static(rec, opts, progress)
     t0 = time.perf_counter()
     budget = opts.max_seconds if opts.max_seconds is not None else DYNAMIC_SECONDS
-    if opts.structure in ("cascade", "feedback"):
-        return _identify_dynamic(rec, opts, (opts.structure,), t0 + budget, progress, None)
     periodic = _periodic_records(rec, opts)
+    if opts.structure in ("cascade", "feedback"):
+        return _identify_dynamic(rec, periodic, (opts.structure,), t0 + budget, progress, None, opts)
     if not periodic:
         return _identify_static(rec, opts, progress)
     check = replace(opts, max_seconds=STATIC_CHECK_SHARE * budget)
@@ -1265,7 +1265,7 @@ def identify(rec: Recording, options: IdentifyOptions | None = None, *,
                + f" of the variance (less than {100 * STATIC_ENOUGH:g} %)")
     else:
         why = f"no static model ({static})"
-    return _identify_dynamic(rec, opts, ("cascade", "feedback"), t0 + budget, progress, why)
+    return _identify_dynamic(rec, periodic, ("cascade", "feedback"), t0 + budget, progress, why, opts)
 
 
 def _identify_static(rec: Recording, opts: IdentifyOptions, progress: Progress | None) -> IdentifyResult:
@@ -1459,21 +1459,6 @@ def _periodic_records(rec: Recording, opts: IdentifyOptions) -> list[Any]:
     return periodic_experiments(rec.experiments, opts.experiments or None)
 
 
-def _sample_rate(rec: Recording, names: Sequence[str]) -> float:
-    """The one sample rate of the named experiments, Hz (refused when they differ or are not uniform)."""
-    rates = []
-    for name in names:
-        t = rec.experiment(name).t
-        dt = np.diff(t)
-        if dt.size == 0 or not np.allclose(dt, dt.mean(), rtol=1e-6, atol=0):
-            raise IdentificationError(f"experiment {name} is not uniformly sampled: the dynamics need one sample time")
-        rates.append(1.0 / float(dt.mean()))
-    if max(rates) > min(rates) * (1 + 1e-6):
-        raise IdentificationError(f"the periodic experiments have different sample rates ({min(rates):g} to "
-                                  f"{max(rates):g} Hz): the dynamics need one sample time")
-    return float(np.mean(rates))
-
-
 def dynamic_fit_report(model: DynamicModel, rec: Recording, names: Sequence[str]) -> dict[str, Any]:
     """RMS error of a dynamic model on periodic experiments: each from its periodic steady state.
 
@@ -1515,18 +1500,20 @@ def dynamic_fit_report(model: DynamicModel, rec: Recording, names: Sequence[str]
             "initial_state": "periodic steady state of each experiment's first period"}
 
 
-def _identify_dynamic(rec: Recording, opts: IdentifyOptions, structures: Sequence[str], deadline: float,
-                      progress: Progress | None, why: str | None) -> IdentifyResult:
+def _identify_dynamic(rec: Recording, records: Sequence[Any], structures: Sequence[str], deadline: float,
+                      progress: Progress | None, why: str | None, opts: IdentifyOptions) -> IdentifyResult:
     """:func:`identify` of the dynamic structures (:func:`mbwpipe._dynfit.identify_dynamic`) on the periodic
-    experiments; ``why`` says why ``auto`` came here."""
-    from ._dynfit import identify_dynamic
+    experiments ``records`` (:func:`_periodic_records`); ``why`` says why ``auto`` came here."""
+    from ._dynfit import identify_dynamic, sample_rate_hz
 
-    records = _periodic_records(rec, opts)
     if not records:
         raise IdentificationError("the dynamic structures are identified from periodic multisines, and no experiment "
                                   "has a period of at least two repetitions (ingest --period N, or a periodic suite)")
     names = [r.name for r in records]
-    fs = _sample_rate(rec, names)
+    try:
+        fs = sample_rate_hz([rec.experiment(name) for name in names])
+    except InputError as exc:
+        raise IdentificationError(str(exc)) from None
     say = (lambda line: progress(line)) if progress is not None else None
     if say is not None and why is not None:
         say(f"{why}: the dynamic structures")

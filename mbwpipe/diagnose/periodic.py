@@ -115,14 +115,6 @@ def _multisine(record: df.Periodic) -> bool:
     return bool(p.size) and int(np.sum(p >= MULTISINE_SHARE * p.max())) >= MULTISINE_BINS
 
 
-def _sample_rate(rec: Recording) -> float:
-    dt = np.concatenate([np.diff(e.t) for e in rec.experiments])
-    if dt.size == 0 or not np.allclose(dt, dt.mean(), rtol=1e-6, atol=0):
-        raise InputError("the periodic experiments are not uniformly sampled at one rate: the dynamics need one "
-                         "sample time")
-    return float(1.0 / dt.mean())
-
-
 def residuals(model: DynamicModel, record: df.Periodic) -> FloatArray:
     """The held-out residual of one record: measured minus the model's periodic steady state, each period,
     less one constant offset per output.
@@ -282,7 +274,7 @@ def diagnose_periodic(rec: Recording, model: DynamicModel, *, options: PeriodicO
     if not held:
         raise InputError(f"no record to hold out: each level needs at least two groups of {rec.n_inputs} "
                          "realisations (the orthogonal_multisine suite has them)")
-    fs = _sample_rate(rec)
+    fs = df.sample_rate_hz(rec.experiments)
     noise = _noise_power(held)
     sigma = np.sqrt(noise)
     outs = list(rec.outputs)
