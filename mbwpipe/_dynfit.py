@@ -720,7 +720,7 @@ def linear_model(lin: StateSpaceFit, *, inputs: Sequence[str], outputs: Sequence
     DynamicModel
     """
     n, k = lin.D.shape
-    return assemble("feedback", lin, np.concatenate([np.zeros(k * n), np.zeros(2 * min(k, n))]), inputs=inputs,
+    return assemble("feedback", lin, np.zeros(n_theta(k, n)), inputs=inputs,
                     outputs=outputs)
 
 
